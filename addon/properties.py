@@ -202,7 +202,7 @@ class ScanPlannerPreferences(bpy.types.AddonPreferences):
         layout = self.layout
         layout.prop(self, "default_backend")
         layout.prop(self, "default_preset")
-        from ..core.exact import highs_status
+        from ..core.covering.exact import highs_status
         from ..core.raycast import embree_status
         for ok, message in (embree_status(), highs_status()):
             layout.label(text=message if ok else message.split(";")[0], icon="CHECKMARK" if ok else "INFO")

@@ -20,8 +20,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)     # a benchmark script, not part of the extension: core as a top-level package
 
 from core import local_search  # noqa: E402
-from core.orlib import read_orlib  # noqa: E402
-from core.setcover import CoverInstance, complete, drop_redundant  # noqa: E402
+from core.covering.orlib import read_orlib  # noqa: E402
+from core.covering.instance import CoverInstance, complete, drop_redundant  # noqa: E402
 
 DEFAULT_FILES = ("scp41", "scpb1", "scpd1", "scpnre1", "scpnrf1", "scpnrg1", "scpnrh1")
 

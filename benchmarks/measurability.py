@@ -1,4 +1,4 @@
-"""Measurability benchmark: the patch-culled, batched evaluation against a straightforward per-view loop.
+"""SparseBoolMatrix benchmark: the patch-culled, batched evaluation against a straightforward per-view loop.
 
 For Suzanne and for the bunny and the bowl of ../shared/data/meshes it prints samples, candidates, pairs,
 rays cast, seconds per stage and peak memory, and the speed ratio against the baseline: a per-view loop with

@@ -21,7 +21,7 @@ sys.path.insert(0, ROOT)     # a benchmark script, not part of the extension: co
 
 from core import covering  # noqa: E402
 from core.errors import PlanInputError  # noqa: E402
-from core.orlib import read_orlib  # noqa: E402
+from core.covering.orlib import read_orlib  # noqa: E402
 
 
 def known_optima(path, unicost):

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,82 +30,7 @@ from .errors import PlanCancelled
 from .raycast import segments_free
 from .sampling import SurfaceSamples
 from .sensors import Sensor
-
-
-@dataclass
-class Measurability:
-    """Sparse boolean matrix by column.
-
-    Attributes
-    ----------
-    indptr : (v + 1,) int64
-    indices : (nnz,) int32, sorted within each column
-    n_rows : int, number of samples
-    stats : dict, counts and seconds per stage
-    """
-
-    indptr: np.ndarray
-    indices: np.ndarray
-    n_rows: int
-    stats: dict = field(default_factory=dict)
-
-    @property
-    def n_cols(self) -> int:
-        return len(self.indptr) - 1
-
-    @property
-    def nnz(self) -> int:
-        return int(self.indptr[-1])
-
-    def column(self, j: int) -> np.ndarray:
-        return self.indices[self.indptr[j]:self.indptr[j + 1]]
-
-    def column_counts(self) -> np.ndarray:
-        """(v,) number of samples each candidate measures."""
-        return np.diff(self.indptr)
-
-    def by_row(self):
-        """The transpose: (indptr (s + 1,), indices (nnz,)) listing the columns that measure each row."""
-        cols = np.repeat(np.arange(self.n_cols, dtype=np.int32), self.column_counts())
-        order = np.argsort(self.indices, kind="stable")
-        indptr = np.zeros(self.n_rows + 1, dtype=np.int64)
-        np.cumsum(np.bincount(self.indices, minlength=self.n_rows), out=indptr[1:])
-        return indptr, cols[order]
-
-    def coverable(self) -> np.ndarray:
-        """(s,) bool: rows some candidate measures."""
-        out = np.zeros(self.n_rows, dtype=bool)
-        out[self.indices] = True
-        return out
-
-    def to_dense(self) -> np.ndarray:
-        """(s, v) bool, one byte an entry: for tests and small problems only (the local search's dense gains)."""
-        dense = np.zeros((self.n_rows, self.n_cols), dtype=bool)
-        dense[self.indices, np.repeat(np.arange(self.n_cols), self.column_counts())] = True
-        return dense
-
-    @classmethod
-    def from_pairs(cls, rows, cols, n_rows, n_cols, stats=None) -> "Measurability":
-        """From (row, column) pairs in any order; duplicates are not expected."""
-        key = np.asarray(cols, dtype=np.int64) * int(n_rows) + np.asarray(rows, dtype=np.int64)
-        key.sort()
-        indptr = np.zeros(n_cols + 1, dtype=np.int64)
-        np.cumsum(np.bincount(key // max(int(n_rows), 1), minlength=n_cols), out=indptr[1:])
-        return cls(indptr, (key % max(int(n_rows), 1)).astype(np.int32), int(n_rows), stats or {})
-
-    @classmethod
-    def from_dense(cls, dense) -> "Measurability":
-        dense = np.asarray(dense, dtype=bool)
-        rows, cols = np.nonzero(dense)
-        return cls.from_pairs(rows, cols, dense.shape[0], dense.shape[1])
-
-
-def gather_runs(ptr, values, which):
-    """The runs values[ptr[k]:ptr[k + 1]] for each k of `which` (n,), concatenated, and their lengths (n,)."""
-    starts = ptr[which]
-    lengths = ptr[which + 1] - starts
-    offsets = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    return values[np.repeat(starts, lengths) + offsets], lengths
+from .sparse import SparseBoolMatrix
 
 
 def _dot(a, b):
@@ -262,7 +187,7 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
 
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
-            block_entries: int = 250_000, chunk_pairs: int = 100_000) -> Measurability:
+            block_entries: int = 250_000, chunk_pairs: int = 100_000) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -337,4 +262,4 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     cols = np.concatenate(cols_out) if cols_out else np.zeros(0, dtype=np.int64)
     stats["pairs_measurable"] = len(rows)
     stats["seconds"] = time.perf_counter() - t0
-    return Measurability.from_pairs(rows, cols, s, v, stats)
+    return SparseBoolMatrix.from_pairs(rows, cols, s, v, stats)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import candidates as candidates_mod
-from . import covering, measurability, plan, registration, sampling
+from . import covering, measurability, plan, registration, sampling, sparse
 from .errors import PlanInputError
 from .mesh import TargetMesh
 from .sensors import Sensor
@@ -107,7 +107,7 @@ class PlanResult:
     mesh: TargetMesh
     samples: sampling.SurfaceSamples
     candidates: candidates_mod.Candidates
-    matrix: measurability.Measurability
+    matrix: sparse.SparseBoolMatrix
     cover: covering.CoverResult
     sigma: np.ndarray
     edges: list

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
-from .measurability import Measurability, gather_runs
+from .sparse import SparseBoolMatrix, gather_runs
 
 
 def check_threshold(threshold) -> float:
@@ -21,13 +21,13 @@ def check_threshold(threshold) -> float:
     return t
 
 
-def normalizer(matrix: Measurability) -> int:
+def normalizer(matrix: SparseBoolMatrix) -> int:
     """m_S: the largest number of samples any candidate measures."""
     counts = matrix.column_counts()
     return int(counts.max()) if len(counts) else 0
 
 
-def overlaps_with(matrix: Measurability, row_csr, j: int) -> np.ndarray:
+def overlaps_with(matrix: SparseBoolMatrix, row_csr, j: int) -> np.ndarray:
     """(v,) int64: |S_j ∩ S_k| for every candidate k, from the row-wise transpose."""
     indptr, cols = row_csr
     rows = matrix.column(j)
@@ -36,7 +36,7 @@ def overlaps_with(matrix: Measurability, row_csr, j: int) -> np.ndarray:
     return np.bincount(gather_runs(indptr, cols, rows)[0], minlength=matrix.n_cols)
 
 
-def components(matrix: Measurability, row_csr, need: float, progress=None, should_cancel=None) -> np.ndarray:
+def components(matrix: SparseBoolMatrix, row_csr, need: float, progress=None, should_cancel=None) -> np.ndarray:
     """(v,) int64 label of each candidate's component in the registration graph of all candidates.
 
     Two candidates are adjacent when they share at least `need` samples
@@ -67,7 +67,7 @@ def components(matrix: Measurability, row_csr, need: float, progress=None, shoul
     return label
 
 
-def sigma_matrix(matrix: Measurability, views, m_s: int | None = None) -> np.ndarray:
+def sigma_matrix(matrix: SparseBoolMatrix, views, m_s: int | None = None) -> np.ndarray:
     """(k, k) float sigma between the given candidate columns (diagonal = |S_j| / m_S)."""
     views = list(views)
     m_s = normalizer(matrix) if m_s is None else m_s

@@ -4,11 +4,12 @@ their determinism and their column restriction."""
 import numpy as np
 import pytest
 
-from core import exact, local_search
-from core.lagrangian import _cheapest_columns_search, best_cover, subgradient
-from core.local_search import penalty_search, row_weighting_search
-from core.measurability import Measurability
-from core.setcover import CoverInstance, complete, drop_redundant
+from core.covering import exact, local_search
+from core.covering.best import _cheapest_columns_search, best_cover
+from core.covering.lagrangian import subgradient
+from core.covering.local_search import penalty_search, row_weighting_search
+from core.sparse import SparseBoolMatrix
+from core.covering.instance import CoverInstance, complete, drop_redundant
 
 
 def random_cover_instance(seed, rows=80, cols=240, density=0.06, unicost=True):
@@ -16,7 +17,7 @@ def random_cover_instance(seed, rows=80, cols=240, density=0.06, unicost=True):
     dense = rng.random((rows, cols)) < density
     dense[np.arange(rows), rng.integers(cols, size=rows)] = True
     costs = np.ones(cols) if unicost else rng.integers(1, 50, size=cols).astype(float)
-    return CoverInstance(Measurability.from_dense(dense), costs, np.ones(rows))
+    return CoverInstance(SparseBoolMatrix.from_dense(dense), costs, np.ones(rows))
 
 
 def greedy_cover(inst):
@@ -59,7 +60,7 @@ def test_search_beats_greedy_where_greedy_is_known_to_fail():
     dense = np.zeros((14, 5), bool)
     for j, rows in enumerate(sets.values()):
         dense[list(rows), j] = True
-    inst = CoverInstance(Measurability.from_dense(dense), np.ones(5), np.ones(14))
+    inst = CoverInstance(SparseBoolMatrix.from_dense(dense), np.ones(5), np.ones(14))
     start = greedy_cover(inst)
     assert sorted(start) == [2, 3, 4]
     assert sorted(row_weighting_search(inst, start, 1000, float("inf"))) == [0, 1]
@@ -96,7 +97,7 @@ def test_cheapest_columns_search_when_they_alone_cover():
     costs = rng.integers(2, 101, size=cols).astype(float)
     costs[:40] = 1.0
     dense[np.arange(rows), rng.integers(40, size=rows)] = True
-    inst = CoverInstance(Measurability.from_dense(dense), costs, np.ones(rows))
+    inst = CoverInstance(SparseBoolMatrix.from_dense(dense), costs, np.ones(rows))
     optimum_cols, _, proven, _ = exact.solve_cover_ip(inst, time_limit=120)
     assert proven and set(optimum_cols) <= set(range(40))
     offered = []

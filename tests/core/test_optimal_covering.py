@@ -6,19 +6,23 @@ import sys
 import numpy as np
 import pytest
 
-from core import covering, exact
+from core import covering
+from core.covering import solvers
+from core.covering.greedy import greedy, registration_greedy
+from core.covering import exact
 from core.errors import PlanInputError
-from core.lagrangian import best_cover, subgradient
-from core.measurability import Measurability
-from core.orlib import read_orlib
+from core.covering.best import best_cover
+from core.covering.lagrangian import subgradient
+from core.sparse import SparseBoolMatrix
+from core.covering.orlib import read_orlib
 from core.registration import is_connected, normalizer, registration_edges, sigma_matrix
-from core.setcover import CoverInstance
+from core.covering.instance import CoverInstance
 
 
 def random_instance(rng, rows=14, cols=10, density=0.3):
     dense = rng.random((rows, cols)) < density
     dense[np.arange(rows), rng.integers(cols, size=rows)] = True       # every row coverable
-    return Measurability.from_dense(dense), rng.integers(1, 10, size=cols).astype(float)
+    return SparseBoolMatrix.from_dense(dense), rng.integers(1, 10, size=cols).astype(float)
 
 
 def brute_force(matrix, costs, target=1.0, weights=None, threshold=None):
@@ -105,7 +109,7 @@ def test_best_is_deterministic_by_seed_and_gains_over_greedy():
     rng = np.random.default_rng(3)
     dense = rng.random((120, 300)) < 0.05
     dense[np.arange(120), rng.integers(300, size=120)] = True
-    matrix = Measurability.from_dense(dense)
+    matrix = SparseBoolMatrix.from_dense(dense)
     costs = rng.integers(1, 100, size=300).astype(float)
     w = np.ones(120)
     greedy = covering.solve("greedy", matrix, w, threshold=0.0, costs=costs)
@@ -118,16 +122,16 @@ def test_best_is_deterministic_by_seed_and_gains_over_greedy():
 
 def test_view_costs_steer_greedy_to_cheaper_views():
     # two columns cover the same rows; the cheaper one is taken when costs differ
-    matrix = Measurability.from_dense(np.array([[1, 1, 0], [1, 1, 0], [0, 0, 1]], bool))
+    matrix = SparseBoolMatrix.from_dense(np.array([[1, 1, 0], [1, 1, 0], [0, 0, 1]], bool))
     w = np.ones(3)
-    assert covering.greedy(matrix, w).selected[0] == 0
-    assert covering.greedy(matrix, w, costs=np.array([5.0, 1.0, 1.0])).selected == [1, 2]
+    assert greedy(matrix, w).selected[0] == 0
+    assert greedy(matrix, w, costs=np.array([5.0, 1.0, 1.0])).selected == [1, 2]
     ex = covering.solve("exact", matrix, w, threshold=0.0, costs=np.array([5.0, 1.0, 1.0]))
     assert sorted(ex.selected) == [1, 2] and ex.cost == 2.0 and ex.optimal
 
 
 def test_time_limit_must_be_positive():
-    matrix = Measurability.from_dense(np.eye(3, dtype=bool))
+    matrix = SparseBoolMatrix.from_dense(np.eye(3, dtype=bool))
     for bad in (0, -1, float("nan")):
         with pytest.raises(PlanInputError, match="time limit must be a positive number of seconds"):
             covering.solve("best", matrix, np.ones(3), time_limit=bad)
@@ -149,7 +153,7 @@ def test_missing_highspy_is_reported_clearly(monkeypatch):
     monkeypatch.setitem(sys.modules, "highspy", None)        # makes `import highspy` fail
     ok, message = exact.highs_status()
     assert not ok and "the exact solver needs the package highspy" in message
-    matrix = Measurability.from_dense(np.eye(3, dtype=bool))
+    matrix = SparseBoolMatrix.from_dense(np.eye(3, dtype=bool))
     with pytest.raises(PlanInputError, match="needs the package highspy"):
         covering.solve("exact", matrix, np.ones(3), threshold=0.0)
     # best still runs on numpy alone, with its Lagrangian bound
@@ -189,7 +193,7 @@ def test_cancel_stops_best_and_exact_and_progress_is_reported(method):
     rng = np.random.default_rng(11)
     dense = rng.random((400, 4000)) < 0.02           # like OR-Library set C: seconds for HiGHS, minutes for best
     dense[np.arange(400), rng.integers(4000, size=400)] = True
-    matrix = Measurability.from_dense(dense)
+    matrix = SparseBoolMatrix.from_dense(dense)
     costs = rng.integers(1, 100, size=4000).astype(float)
     reports = []
     t0 = time.perf_counter()
@@ -210,8 +214,8 @@ def test_unmeetable_target_still_gets_the_reachable_part_optimised(method):
     dense = np.zeros((26, 14), bool)
     dense[:24, :13] = matrix.to_dense()
     dense[24:, 13] = True
-    m, w, threshold = Measurability.from_dense(dense), np.ones(26), 0.2
-    rg = covering.registration_greedy(m, w, threshold=threshold)
+    m, w, threshold = SparseBoolMatrix.from_dense(dense), np.ones(26), 0.2
+    rg = registration_greedy(m, w, threshold=threshold)
     reach = dense[:, rg.selected].any(axis=1).mean()
     opt, _ = brute_force(m, np.ones(14), target=reach, threshold=threshold)
     assert not rg.target_met and (len(rg.selected), opt) == (7, 5)
@@ -233,10 +237,10 @@ def test_exact_without_the_flow_model_when_it_would_be_too_large(monkeypatch):
     while combo is None:
         matrix, _ = random_instance(rng, rows=16, cols=9, density=0.35)
         opt, combo = brute_force(matrix, np.ones(matrix.n_cols), threshold=threshold)
-    monkeypatch.setattr(covering, "FLOW_MAX_PAIRS", 0)
+    monkeypatch.setattr(solvers, "FLOW_MAX_PAIRS", 0)
     calls = []
     real = exact.solve_cover_ip
-    monkeypatch.setattr(covering.exact_mod, "solve_cover_ip",
+    monkeypatch.setattr(solvers.exact_mod, "solve_cover_ip",
                         lambda *a, **k: calls.append(k.get("need")) or real(*a, **k))
     result = covering.solve("exact", matrix, np.ones(matrix.n_rows), threshold=threshold, time_limit=5)
     assert calls == [None]                      # only the unconstrained covering IP was built
@@ -248,14 +252,14 @@ def test_exact_without_the_flow_model_when_it_would_be_too_large(monkeypatch):
 
 def test_best_search_budget_comes_from_the_whole_limit(monkeypatch):
     # The step count must not shrink with however long the LP bound took: the same plan on every run.
-    from core import lagrangian
+    from core.covering import best
     rng = np.random.default_rng(5)
     matrix, costs = random_instance(rng, rows=30, cols=40)
     seen = []
-    real_best, real_lp = covering.best_cover, exact.lp_bound
+    real_best, real_lp = solvers.best_cover, exact.lp_bound
 
     def spy(inst, **kw):
-        seen.append((kw["search_steps"], lagrangian.search_budget(inst, 2.0)))
+        seen.append((kw["search_steps"], best.search_budget(inst, 2.0)))
         return real_best(inst, **kw)
 
     def slow_lp(inst, time_limit):
@@ -263,7 +267,7 @@ def test_best_search_budget_comes_from_the_whole_limit(monkeypatch):
         time.sleep(0.2)
         return real_lp(inst, time_limit)
 
-    monkeypatch.setattr(covering, "best_cover", spy)
+    monkeypatch.setattr(solvers, "best_cover", spy)
     monkeypatch.setattr(exact, "lp_bound", slow_lp)
     for unit in (True, False):
         covering.solve("best", matrix, np.ones(30), threshold=0.0, costs=np.ones(40) if unit else costs,
@@ -271,5 +275,5 @@ def test_best_search_budget_comes_from_the_whole_limit(monkeypatch):
     assert len(seen) == 2 and all(steps == expected > 0 for steps, expected in seen)
     # Unit costs: RWLS's expected steps in 80% of the limit (about 48k a second here); costs: 25k a second.
     unit_inst = CoverInstance(matrix, np.ones(40), np.ones(30))
-    assert lagrangian.search_budget(unit_inst, 2.0) == int(0.8 * 2.0 * lagrangian.rwls_steps_per_second(unit_inst))
-    assert lagrangian.search_budget(CoverInstance(matrix, costs, np.ones(30)), 2.0) == 50_000
+    assert best.search_budget(unit_inst, 2.0) == int(0.8 * 2.0 * best.rwls_steps_per_second(unit_inst))
+    assert best.search_budget(CoverInstance(matrix, costs, np.ones(30)), 2.0) == 50_000

@@ -5,9 +5,10 @@ import itertools
 import numpy as np
 import pytest
 
-from core.covering import greedy, registration_greedy, solve
+from core.covering import solve
+from core.covering.greedy import greedy, registration_greedy
 from core.errors import PlanInputError
-from core.measurability import Measurability
+from core.sparse import SparseBoolMatrix
 from core.registration import is_connected, normalizer, overlaps_with, registration_edges, sigma_matrix
 
 # Columns: 0 A={0,1,2,3}  1 C={2,3,4,5}  2 B={0,1,4}  3 D={1,4,7,8}; row 6 is measured by nobody.
@@ -18,7 +19,7 @@ def matrix_of(columns, n_rows):
     dense = np.zeros((n_rows, len(columns)), dtype=bool)
     for j, rows in enumerate(columns):
         dense[list(rows), j] = True
-    return Measurability.from_dense(dense)
+    return SparseBoolMatrix.from_dense(dense)
 
 
 def brute_force_optimum(columns, n_rows, threshold=None):

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import PlanInputError
-from .measurability import Measurability
+from ..errors import PlanInputError
+from ..sparse import SparseBoolMatrix
 
 
 def read_orlib(path):
@@ -18,7 +18,7 @@ def read_orlib(path):
 
     Returns
     -------
-    matrix : Measurability, rows x columns (0-based columns)
+    matrix : SparseBoolMatrix, rows x columns (0-based columns)
     costs : (n,) float64
 
     Raises PlanInputError naming the line where a truncated or malformed file broke.
@@ -74,4 +74,4 @@ def read_orlib(path):
         raise PlanInputError(f"{path}: line {lines[pos]}: unexpected data after the last row")
     pairs = np.unique(np.column_stack([np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64)]), axis=0) \
         if rows else np.zeros((0, 2), dtype=np.int64)
-    return Measurability.from_pairs(pairs[:, 0], pairs[:, 1], m, n), costs
+    return SparseBoolMatrix.from_pairs(pairs[:, 0], pairs[:, 1], m, n), costs

@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from .errors import PlanCancelled, PlanInputError
-from .setcover import CoverInstance
+from ..errors import PlanCancelled, PlanInputError
+from .instance import CoverInstance
 
 _HIGHS = None
 

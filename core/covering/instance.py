@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import PlanInputError
-from .measurability import Measurability, gather_runs
+from ..errors import PlanInputError
+from ..sparse import SparseBoolMatrix, gather_runs
 
 
 @dataclass
@@ -22,13 +22,13 @@ class CoverInstance:
 
     Attributes
     ----------
-    matrix : Measurability, rows x columns
+    matrix : SparseBoolMatrix, rows x columns
     costs : (v,) float, >= 0
     weights : (s,) float, row weights (used for partial covering)
     target : float in (0, 1], fraction of the coverable weight to cover
     """
 
-    matrix: Measurability
+    matrix: SparseBoolMatrix
     costs: np.ndarray
     weights: np.ndarray
     target: float = 1.0
@@ -41,7 +41,7 @@ class CoverInstance:
             raise PlanInputError(f"{len(self.costs)} column costs for {m.n_cols} columns")
         if not np.all(np.isfinite(self.costs)) or (self.costs < 0).any():
             raise PlanInputError("column costs must be finite and >= 0")
-        self.col_of_entry = np.repeat(np.arange(m.n_cols), m.column_counts())
+        self.col_of_entry = m.col_of_entry
         self.row_ptr, self.row_cols = m.by_row()
         self.coverable = m.coverable()
         self.uncoverable = int((~self.coverable).sum())
@@ -76,6 +76,12 @@ class CoverInstance:
     def rows_of_rows(self, rows):
         """Columns measuring any of `rows`, one entry per (row, column) pair."""
         return gather_runs(self.row_ptr, self.row_cols, rows)
+
+
+def reduced_costs(inst: CoverInstance, multipliers) -> np.ndarray:
+    """(v,) Lagrangian costs c_j - sum of the multipliers (s,) of the rows column j measures."""
+    m = inst.matrix
+    return inst.costs - np.bincount(inst.col_of_entry, weights=multipliers[m.indices], minlength=m.n_cols)
 
 
 def row_prices(inst: CoverInstance, active=None):

@@ -32,9 +32,9 @@ import time
 
 import numpy as np
 
-from .errors import PlanCancelled
-from .measurability import gather_runs
-from .setcover import CoverInstance, row_prices
+from ..errors import PlanCancelled
+from ..sparse import gather_runs
+from .instance import CoverInstance, row_prices
 
 # The rows measured by each row's columns are kept for reuse up to this many entries (4 bytes each).
 ROW_CACHE_ENTRIES = 25_000_000
