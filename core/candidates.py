@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
 from .mesh import TargetMesh
-from .sampling import sample_surface
+from .sampling import farthest_point_indices, sample_surface
 from .sensors import Sensor
 
 METHODS = ("normal-offset", "view-sphere", "tripod-grid")
@@ -237,12 +237,7 @@ def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, height: fl
             f"no tripod position at {height:g} m height keeps {clearance:g} m clearance from the target")
     if len(pts) > count:
         # Thin to `count` spread positions: farthest-point selection from a seeded start.
-        rng = np.random.default_rng(seed)
-        keep = [int(rng.integers(len(pts)))]
-        d2 = np.sum((pts - pts[keep[0]]) ** 2, axis=1)
-        for _ in range(count - 1):
-            keep.append(int(np.argmax(d2)))
-            d2 = np.minimum(d2, np.sum((pts - pts[keep[-1]]) ** 2, axis=1))
+        keep, _ = farthest_point_indices(pts, count, int(np.random.default_rng(seed).integers(len(pts))))
         pts = pts[np.sort(keep)]
     centre = 0.5 * (lo + hi)
     horiz = centre - pts

@@ -4,14 +4,30 @@
 ``sigma_kj = |S_k ∩ S_j| / m_S``; k and j can register when
 ``sigma_kj >= t_r``. A plan's registration graph has its views as nodes and an
 edge per registrable pair; the constraint asks that it be connected.
+
+`RegistrationGraph` is that graph over every candidate, built once per run:
+its edges (exact overlap counts), its components, the neighbours of a view and
+the connectivity of a selection. The overlaps are counted by blocked dense
+products restricted to the rows a block of candidates measures and the
+candidates that measure those rows, in an order that keeps blocks local, so
+the cost grows with the measurable pairs rather than with
+Σ over samples of (views that see it)², and no samples x candidates or
+candidates x candidates array is ever built.
 """
 
 from __future__ import annotations
+
+import math
+import time
+from functools import cached_property
 
 import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
 from .sparse import SparseBoolMatrix, gather_runs
+
+# Entries of one dense float32 block (the products' operands and result): about 32 MB each.
+BLOCK_ENTRIES = 8_000_000
 
 
 def check_threshold(threshold) -> float:
@@ -27,8 +43,20 @@ def normalizer(matrix: SparseBoolMatrix) -> int:
     return int(counts.max()) if len(counts) else 0
 
 
+def overlap_needed(threshold: float, m_s: int) -> int:
+    """The fewest shared samples c with c / m_S >= t_r: the sigma test of the contract, as a count."""
+    if m_s <= 0:
+        return 0
+    c = max(int(math.ceil(threshold * m_s)), 0)
+    while c > 0 and (c - 1) / m_s >= threshold:
+        c -= 1
+    while c / m_s < threshold:
+        c += 1
+    return c
+
+
 def overlaps_with(matrix: SparseBoolMatrix, row_csr, j: int) -> np.ndarray:
-    """(v,) int64: |S_j ∩ S_k| for every candidate k, from the row-wise transpose."""
+    """(v,) int64: |S_j ∩ S_k| for every candidate k, from the row-wise transpose (one sparse product)."""
     indptr, cols = row_csr
     rows = matrix.column(j)
     if len(rows) == 0:
@@ -36,35 +64,347 @@ def overlaps_with(matrix: SparseBoolMatrix, row_csr, j: int) -> np.ndarray:
     return np.bincount(gather_runs(indptr, cols, rows)[0], minlength=matrix.n_cols)
 
 
-def components(matrix: SparseBoolMatrix, row_csr, need: float, progress=None, should_cancel=None) -> np.ndarray:
-    """(v,) int64 label of each candidate's component in the registration graph of all candidates.
+def local_order(matrix: SparseBoolMatrix, columns) -> np.ndarray:
+    """`columns` (n,) in breadth-first order through shared rows (Cuthill-McKee on the bipartite graph).
 
-    Two candidates are adjacent when they share at least `need` samples
-    (``need = t_r * m_S``). Breadth-first search, one overlap count per candidate.
-    Labels are numbered in order of each component's lowest candidate index.
+    Columns that measure the same rows end up close in the order, so a run of
+    the order measures few rows. O(nnz).
     """
-    label = np.full(matrix.n_cols, -1, dtype=np.int64)
-    current, visited = 0, 0
-    for seed in range(matrix.n_cols):
-        if label[seed] >= 0:
-            continue
-        label[seed] = current
-        frontier = [seed]
-        while frontier:
-            nxt = []
-            for k in frontier:
-                visited += 1
-                if visited % 64 == 0:
-                    if should_cancel is not None and should_cancel():
-                        raise PlanCancelled("covering cancelled")
-                    if progress is not None:
-                        progress(visited / matrix.n_cols, f"registration graph {visited}/{matrix.n_cols}")
-                reach = np.flatnonzero((overlaps_with(matrix, row_csr, k) >= need) & (label < 0))
-                label[reach] = current
-                nxt.extend(reach.tolist())
-            frontier = nxt
-        current += 1
-    return label
+    columns = np.asarray(columns, dtype=np.int64)
+    wanted = np.zeros(matrix.n_cols, dtype=bool)
+    wanted[columns] = True
+    row_ptr, row_cols = matrix.by_row()
+    seen_col = ~wanted
+    seen_row = np.zeros(matrix.n_rows, dtype=bool)
+    counts = matrix.column_counts()
+    out, filled = np.empty(len(columns), dtype=np.int64), 0
+    by_count = columns[np.argsort(counts[columns], kind="stable")]
+    next_seed = 0
+    while filled < len(columns):
+        while seen_col[by_count[next_seed]]:
+            next_seed += 1
+        frontier = by_count[next_seed:next_seed + 1]        # a peripheral start: the fewest rows
+        seen_col[frontier] = True
+        while len(frontier):
+            out[filled:filled + len(frontier)] = frontier
+            filled += len(frontier)
+            rows = gather_runs(matrix.indptr, matrix.indices, frontier)[0]
+            rows = rows[~seen_row[rows]]
+            rows = rows[np.sort(np.unique(rows, return_index=True)[1])]
+            seen_row[rows] = True
+            cols = gather_runs(row_ptr, row_cols, rows)[0]
+            cols = cols[~seen_col[cols]]
+            cols = cols[np.sort(np.unique(cols, return_index=True)[1])].astype(np.int64)
+            seen_col[cols] = True
+            frontier = cols
+    return out
+
+
+def overlapping_pairs(matrix: SparseBoolMatrix, need: int, limit: int | None = None, progress=None,
+                      should_cancel=None):
+    """Every pair of candidates sharing at least `need` (> 0) rows, with its count.
+
+    With `limit`, returns None as soon as more than `limit` pairs are found.
+
+    Returns
+    -------
+    pairs : (p, 2) int32, k < j, sorted by (k, j)
+    shared : (p,) int32, |S_k ∩ S_j|
+    stats : dict, the work done (blocks, products' multiply-adds, seconds)
+
+    Only candidates measuring at least `need` rows can have an edge. They are
+    taken in `local_order`, in blocks; a block's overlaps with every later
+    candidate are one dense product over the rows the block measures, so a
+    pair sharing no row is never counted and no pair is counted twice.
+    """
+    t0 = time.perf_counter()
+    counts = matrix.column_counts()
+    eligible = np.flatnonzero(counts >= max(int(need), 1))
+    order = local_order(matrix, eligible)
+    n = len(order)
+    position = np.full(matrix.n_cols, -1, dtype=np.int64)
+    position[order] = np.arange(n)
+    row_ptr, row_cols = matrix.by_row()
+    block = int(np.clip(BLOCK_ENTRIES // max(n, 1), 256, 4096))
+    out_k, out_j, out_c = [], [], []
+    madds = found = 0
+    for b0 in range(0, n, block):
+        if should_cancel is not None and should_cancel():
+            raise PlanCancelled("covering cancelled")
+        if progress is not None:
+            progress(b0 / max(n, 1), f"registration graph {b0}/{n} candidates")
+        members = order[b0:b0 + block]
+        rows = _distinct(gather_runs(matrix.indptr, matrix.indices, members)[0], matrix.n_rows)
+        # Entries of those rows, in columns at or after the block in the order.
+        cols, lengths = gather_runs(row_ptr, row_cols, rows)
+        local_row = np.repeat(np.arange(len(rows)), lengths)
+        pos = position[cols]
+        later = pos >= b0
+        local_row, pos = local_row[later], pos[later]
+        others = _distinct(pos, n)                                      # positions of the product's columns
+        slot = np.zeros(n, dtype=np.int64)
+        slot[others] = np.arange(len(others))
+        other_index = slot[pos]
+        mine = pos < b0 + len(members)
+        width = len(others)
+        chunk = max(1, BLOCK_ENTRIES // max(width + len(members), 1))
+        shared = np.zeros((len(members), width), dtype=np.float32)
+        # Entries sorted by row, so a run of rows is a run of entries.
+        row_start = np.searchsorted(local_row, np.arange(0, len(rows) + chunk, chunk))
+        for r, r0 in enumerate(range(0, len(rows), chunk)):
+            lo, hi = row_start[r], row_start[r + 1]
+            nr = min(chunk, len(rows) - r0)
+            dense = np.zeros((nr, width), dtype=np.float32)
+            dense[local_row[lo:hi] - r0, other_index[lo:hi]] = 1.0
+            mine_rows = np.zeros((nr, len(members)), dtype=np.float32)
+            sel = mine[lo:hi]
+            mine_rows[local_row[lo:hi][sel] - r0, pos[lo:hi][sel] - b0] = 1.0
+            shared += mine_rows.T @ dense
+            madds += nr * len(members) * width
+        a, c = np.nonzero(shared >= need)
+        k_pos, j_pos = a + b0, others[c]
+        upper = j_pos > k_pos
+        out_k.append(order[k_pos[upper]])
+        out_j.append(order[j_pos[upper]])
+        out_c.append(shared[a[upper], c[upper]].astype(np.int32))
+        found += int(upper.sum())
+        if limit is not None and found > limit:
+            return None
+    k = np.concatenate(out_k) if out_k else np.zeros(0, dtype=np.int64)
+    j = np.concatenate(out_j) if out_j else np.zeros(0, dtype=np.int64)
+    c = np.concatenate(out_c) if out_c else np.zeros(0, dtype=np.int32)
+    lo_, hi_ = np.minimum(k, j), np.maximum(k, j)
+    sort = np.lexsort((hi_, lo_))
+    pairs = np.column_stack([lo_[sort], hi_[sort]]).astype(np.int32)
+    stats = dict(candidates_with_edges_possible=n, blocks=-(-n // block) if n else 0, multiply_adds=madds,
+                 pairs=len(pairs), seconds=time.perf_counter() - t0)
+    return pairs, c[sort], stats
+
+
+def _distinct(values, size: int) -> np.ndarray:
+    """The distinct values (ints in [0, size)) of `values`, ascending, without sorting them."""
+    mark = np.zeros(size, dtype=bool)
+    mark[values] = True
+    return np.flatnonzero(mark)
+
+
+class RegistrationGraph:
+    """The registration graph of all candidates of a matrix at threshold t_r (contract sigma).
+
+    Built once per run and shared by every solver. A candidate's neighbours
+    (the candidates it registers with) are counted when first asked for and
+    kept; the components are found by expanding as few candidates as the
+    bound below allows; the full edge list is counted only when asked for
+    (`pairs`, by blocked products).
+
+    Attributes
+    ----------
+    matrix : SparseBoolMatrix
+    threshold : float, t_r
+    m_s : int, the normalizer
+    need : int, the fewest shared samples that register (sigma >= t_r)
+    complete : bool, every pair registers (t_r = 0, or nothing is measured)
+    stats : dict, rows counted, expansions, seconds
+    """
+
+    def __init__(self, matrix: SparseBoolMatrix, threshold: float, progress=None, should_cancel=None):
+        self.matrix = matrix
+        self.threshold = check_threshold(threshold)
+        self.m_s = normalizer(matrix)
+        self.need = overlap_needed(self.threshold, self.m_s)
+        self.complete = self.threshold <= 0 or self.m_s == 0
+        self.progress, self.should_cancel = progress, should_cancel
+        self._neighbours = {}
+        self._packed = None
+        self.stats = dict(rows_counted=0, rows_by_bits=0, expansions=0, seconds_rows=0.0, seconds_components=0.0)
+
+    @property
+    def n_nodes(self) -> int:
+        return self.matrix.n_cols
+
+    # -- one candidate's overlaps ------------------------------------------------------------------------
+    def overlaps(self, j: int, by_bits: bool | None = None) -> np.ndarray:
+        """(v,) int64 |S_j ∩ S_k| for every candidate k.
+
+        By the cheaper of two exact counts (or as `by_bits` says): the sparse
+        product over the views of each of j's rows (Σ of their degrees), or AND
+        and popcount of bit-packed columns (v x s / 64 words, about 12 passes).
+        """
+        t = time.perf_counter()
+        m = self.matrix
+        rows = m.column(j)
+        row_ptr, row_cols = m.by_row()
+        if by_bits is None:
+            sparse_cost = int((row_ptr[rows + 1] - row_ptr[rows]).sum())
+            by_bits = sparse_cost > 12 * m.n_cols * ((m.n_rows + 63) // 64)
+        if by_bits:
+            packed = self._bits()
+            out = _popcount(packed & packed[j]).sum(axis=1, dtype=np.int64)
+            self.stats["rows_by_bits"] += 1
+        else:
+            out = overlaps_with(m, (row_ptr, row_cols), j)
+        self.stats["rows_counted"] += 1
+        self.stats["seconds_rows"] += time.perf_counter() - t
+        return out
+
+    def _bits(self) -> np.ndarray:
+        """(v, ceil(s / 64)) uint64: each candidate's rows as bits (s x v / 8 bytes), built once."""
+        if self._packed is None:
+            m = self.matrix
+            words = (m.n_rows + 63) // 64
+            packed = np.zeros((m.n_cols, words * 8), dtype=np.uint8)
+            byte = m.indices // 8
+            np.bitwise_or.at(packed, (m.col_of_entry, byte), (1 << (m.indices % 8)).astype(np.uint8))
+            self._packed = packed.view(np.uint64)
+        return self._packed
+
+    def neighbours_of(self, j: int) -> np.ndarray:
+        """(d,) int64 the candidates that register with candidate j, ascending (all others when complete)."""
+        j = int(j)
+        if self.complete:
+            return np.delete(np.arange(self.n_nodes), j)
+        found = self._neighbours.get(j)
+        if found is None:
+            found = np.flatnonzero(self.overlaps(j) >= self.need)
+            found = found[found != j]
+            self._neighbours[j] = found
+        return found
+
+    def adjacent_to(self, columns) -> np.ndarray:
+        """(v,) bool: the candidates that register with any of `columns`."""
+        out = np.zeros(self.n_nodes, dtype=bool)
+        for j in columns:
+            out[self.neighbours_of(j)] = True
+        return out
+
+    # -- the whole graph ---------------------------------------------------------------------------------
+    @cached_property
+    def labels(self) -> np.ndarray:
+        """(v,) int64 component of each candidate, numbered in order of each component's lowest index.
+
+        Breadth of a search without its cost: a labelled candidate k is expanded
+        (its neighbours counted) only while at least `need` of its rows are
+        measured by some unlabelled candidate, since an edge to an unlabelled j
+        needs that many rows shared with j. When no labelled candidate passes,
+        the component is complete. The candidate with the most such rows is
+        expanded first (a lazy queue: the count only falls).
+        """
+        import heapq
+
+        t = time.perf_counter()
+        v = self.n_nodes
+        if self.complete:
+            return np.zeros(v, dtype=np.int64)
+        m = self.matrix
+        counts = m.column_counts()
+        label = np.full(v, -1, dtype=np.int64)
+        # Candidates measuring fewer than `need` rows register with nobody.
+        isolated = counts < self.need
+        open_views = np.bincount(m.indices[~isolated[m.col_of_entry]], minlength=m.n_rows)   # (s,)
+        label_count = 0
+        done = 0
+
+        def mark(nodes, current):
+            label[nodes] = current
+            rows = gather_runs(m.indptr, m.indices, nodes[~isolated[nodes]])[0]
+            open_views[:] -= np.bincount(rows, minlength=m.n_rows)
+
+        def open_rows(k):
+            return int(np.count_nonzero(open_views[m.column(k)]))
+
+        for seed in range(v):
+            if label[seed] >= 0:
+                continue
+            mark(np.array([seed]), label_count)
+            heap = [] if isolated[seed] else [(-int(counts[seed]), seed)]
+            while heap:
+                _, k = heapq.heappop(heap)
+                score = open_rows(k)
+                if score < self.need:
+                    continue                        # no unlabelled candidate can register with k
+                if heap and score < -heap[0][0]:
+                    heapq.heappush(heap, (-score, k))
+                    continue
+                self.stats["expansions"] += 1
+                if self.should_cancel is not None and self.should_cancel():
+                    raise PlanCancelled("covering cancelled")
+                fresh = self.neighbours_of(k)
+                fresh = fresh[label[fresh] < 0]
+                if len(fresh):
+                    mark(fresh, label_count)
+                    done += len(fresh)
+                    for j in fresh[~isolated[fresh]].tolist():
+                        heapq.heappush(heap, (-int(counts[j]), j))
+                if self.progress is not None:
+                    self.progress(done / v, f"registration graph {done}/{v} candidates")
+            label_count += 1
+        self.stats["seconds_components"] = time.perf_counter() - t
+        return label
+
+    @property
+    def n_components(self) -> int:
+        return int(self.labels.max()) + 1 if self.n_nodes else 0
+
+    def pairs(self, limit: int | None = None):
+        """(p, 2) int32 every registrable pair k < j, sorted; None when there are more than `limit`.
+
+        Counted in full by `overlapping_pairs` (never for a complete graph, which lists none).
+        """
+        if self.complete:
+            raise ValueError("a complete registration graph (t_r = 0) does not list its pairs")
+        found = overlapping_pairs(self.matrix, self.need, limit, should_cancel=self.should_cancel)
+        return None if found is None else found[0]
+
+    def connected(self, columns) -> bool:
+        """Whether the registration graph of `columns` is connected (one view is), from their exact sigma."""
+        columns = list(dict.fromkeys(int(c) for c in columns))
+        if not columns:
+            return False
+        if self.complete or len(columns) == 1:
+            return True
+        sigma = self.sigma(columns)
+        a, b = np.nonzero(np.triu(sigma >= self.threshold, k=1))
+        root = connected_roots(len(columns), a, b)
+        return bool(np.all(root == root[0]))
+
+    def sigma(self, views) -> np.ndarray:
+        """(k, k) float sigma between the given candidates (diagonal = |S_j| / m_S), exact."""
+        return sigma_matrix(self.matrix, views, self.m_s)
+
+
+_M1, _M2, _M4, _H01 = (np.uint64(x) for x in (0x5555555555555555, 0x3333333333333333, 0x0F0F0F0F0F0F0F0F,
+                                              0x0101010101010101))
+
+
+def _popcount(x: np.ndarray) -> np.ndarray:
+    """Bits set in each uint64 (the SWAR count), as uint64."""
+    x = x - ((x >> np.uint64(1)) & _M1)
+    x = (x & _M2) + ((x >> np.uint64(2)) & _M2)
+    x = (x + (x >> np.uint64(4))) & _M4
+    return (x * _H01) >> np.uint64(56)
+
+
+def connected_roots(n: int, a, b) -> np.ndarray:
+    """(n,) int64 the lowest node of each node's component in the graph with edges a[i]-b[i].
+
+    Vectorized union-find: hook the larger root under the smaller, then halve
+    paths until every node points at its root; O(edges) per round, few rounds.
+    """
+    parent = np.arange(n, dtype=np.int64)
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    while True:
+        ra, rb = parent[a], parent[b]
+        differ = ra != rb
+        if not differ.any():
+            return parent
+        a, b = a[differ], b[differ]
+        np.minimum.at(parent, np.maximum(ra[differ], rb[differ]), np.minimum(ra[differ], rb[differ]))
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
 
 
 def sigma_matrix(matrix: SparseBoolMatrix, views, m_s: int | None = None) -> np.ndarray:
@@ -75,10 +415,10 @@ def sigma_matrix(matrix: SparseBoolMatrix, views, m_s: int | None = None) -> np.
     out = np.zeros((k, k))
     if m_s == 0 or k == 0:
         return out
-    member = np.zeros((k, matrix.n_rows), dtype=bool)
+    member = np.zeros((k, matrix.n_rows), dtype=np.float32)
     for i, j in enumerate(views):
-        member[i, matrix.column(j)] = True
-    counts = member.astype(np.float64) @ member.T.astype(np.float64)
+        member[i, matrix.column(j)] = 1.0
+    counts = (member @ member.T).astype(np.float64)
     return counts / m_s
 
 

@@ -5,7 +5,8 @@ keep `count` of them by farthest-point selection, which spreads them like a
 Poisson-disk set. Every dense point stands for an equal share of the area and
 is owned by its nearest kept sample, so a sample's weight estimates its
 Voronoi area on the surface and the weights sum to the mesh area exactly (up
-to rounding). The selection updates only the dense points within the current
+to rounding). The selection (`farthest_point_indices`, which also thins the
+tripod grid of `candidates`) updates only the dense points within the current
 selection radius of each new sample (a uniform grid finds them), which keeps
 it near O(dense points) per hundred samples rather than O(dense points) each.
 """
@@ -78,30 +79,62 @@ def sample_surface(mesh: TargetMesh, count: int, seed: int = 0, oversample: int 
     rng = np.random.default_rng(seed)
     dense_count = max(count * max(int(oversample), 1), count)
     dense, dense_face = uniform_points(mesh, dense_count, rng)
-    grid = _Grid(dense, np.sqrt(mesh.area / count))
-    nearest = np.full(dense_count, np.inf)
-    owner = np.zeros(dense_count, dtype=np.int64)
-    chosen = np.empty(count, dtype=np.int64)
-    current = int(rng.integers(dense_count))
+
+    def step(k):
+        if should_cancel is not None and should_cancel():
+            raise PlanCancelled("sampling cancelled")
+        if progress is not None:
+            progress(k / count, f"{k}/{count} samples")
+
+    chosen, owner = farthest_point_indices(dense, count, int(rng.integers(dense_count)),
+                                           cell=np.sqrt(mesh.area / count), on_step=step)
+    weights = np.bincount(owner, minlength=count) * (mesh.area / dense_count)
+    face = dense_face[chosen]
+    return SurfaceSamples(points=dense[chosen], normals=mesh.face_normals[face], weights=weights, faces=face)
+
+
+def farthest_point_indices(points, count: int, start: int, cell: float | None = None, on_step=None):
+    """Exact farthest-point selection: each pick is the point farthest from all picked before it.
+
+    Ties go to the lowest index (``np.argmax``); the result is fixed by the inputs alone.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    count : int, points to pick, 1 <= count <= n
+    start : int, index of the first pick
+    cell : float or None, when given, points are bucketed in cubic cells of this side and each pick
+        measures only the cells within the current selection radius (same picks; near O(n) per
+        hundred picks instead of O(n) each on a dense set; about the expected final spacing is good)
+    on_step : callable(k) or None, called after pick k for k = 0, 32, 64, ... (cancel, progress)
+
+    Returns
+    -------
+    indices : (count,) int64, the picks in selection order
+    owner : (n,) int64, for each point the position in `indices` of its nearest pick (earliest on ties)
+    """
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    grid = None if cell is None else _Grid(points, cell)
+    everything = np.arange(n)
+    nearest = np.full(n, np.inf)
+    owner = np.zeros(n, dtype=np.int64)
+    indices = np.empty(count, dtype=np.int64)
+    current = int(start)
     radius2 = np.inf
     for k in range(count):
-        chosen[k] = current
-        idx = grid.within(dense[current], np.sqrt(radius2))
-        diff = dense[idx] - dense[current]
+        indices[k] = current
+        idx = everything if grid is None else grid.within(points[current], np.sqrt(radius2))
+        diff = points[idx] - points[current]
         d2 = np.einsum("ij,ij->i", diff, diff)
         closer = d2 < nearest[idx]
         nearest[idx[closer]] = d2[closer]
         owner[idx[closer]] = k
         current = int(np.argmax(nearest))
         radius2 = nearest[current]
-        if k % 32 == 0:
-            if should_cancel is not None and should_cancel():
-                raise PlanCancelled("sampling cancelled")
-            if progress is not None:
-                progress(k / count, f"{k}/{count} samples")
-    weights = np.bincount(owner, minlength=count) * (mesh.area / dense_count)
-    face = dense_face[chosen]
-    return SurfaceSamples(points=dense[chosen], normals=mesh.face_normals[face], weights=weights, faces=face)
+        if on_step is not None and k % 32 == 0:
+            on_step(k)
+    return indices, owner
 
 
 class _Grid:

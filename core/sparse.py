@@ -51,7 +51,7 @@ class SparseBoolMatrix:
 
     @cached_property
     def _transpose(self):
-        order = np.argsort(self.indices, kind="stable")
+        order = stable_order(self.indices, self.n_rows)
         indptr = np.zeros(self.n_rows + 1, dtype=np.int64)
         np.cumsum(np.bincount(self.indices, minlength=self.n_rows), out=indptr[1:])
         return indptr, self.col_of_entry[order]
@@ -95,5 +95,17 @@ def gather_runs(ptr, values, which):
     """The runs values[ptr[k]:ptr[k + 1]] for each k of `which` (n,), concatenated, and their lengths (n,)."""
     starts = ptr[which]
     lengths = ptr[which + 1] - starts
-    offsets = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    return values[np.repeat(starts, lengths) + offsets], lengths
+    # One repeat: entry e of run k sits at starts[k] + (e - first entry of run k in the output).
+    shift = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+    return values[np.arange(len(shift)) + shift], lengths
+
+
+def stable_order(keys, bound: int) -> np.ndarray:
+    """(n,) the stable sorting permutation of int `keys` (n,) in [0, bound): radix passes of 16 bits, O(n)."""
+    keys = np.asarray(keys)
+    if bound <= 1 << 16:
+        return np.argsort(keys.astype(np.uint16), kind="stable")
+    if bound <= 1 << 32:
+        low = np.argsort((keys & 0xFFFF).astype(np.uint16), kind="stable")
+        return low[np.argsort((keys[low] >> 16).astype(np.uint16), kind="stable")]
+    return np.argsort(keys, kind="stable")

@@ -47,21 +47,6 @@ def _highs():
     return highspy
 
 
-def registrable_pairs(inst: CoverInstance, need: float, chunk: int = 1024):
-    """(p, 2) int64 pairs k < j of columns sharing at least `need` rows (need > 0), by blocks of dense products."""
-    m = inst.matrix
-    dense = np.zeros((m.n_rows, m.n_cols), dtype=np.float32)
-    dense[m.indices, inst.col_of_entry] = 1.0
-    out = []
-    for s in range(0, m.n_cols, chunk):
-        overlap = dense[:, s:s + chunk].T @ dense                  # (b, v)
-        k, j = np.nonzero(overlap >= need - 1e-6)
-        k += s
-        keep = k < j
-        out.append(np.column_stack([k[keep], j[keep]]))
-    return np.concatenate(out) if out else np.zeros((0, 2), dtype=np.int64)
-
-
 @functools.cache
 def _quiet(highspy):
     """highspy.Highs without the banner its constructor prints to stdout unless output is off first."""
@@ -183,15 +168,14 @@ def lp_bound(inst: CoverInstance, time_limit: float = 60.0) -> float:
     return float(h.getInfo().objective_function_value)
 
 
-def solve_cover_ip(inst: CoverInstance, time_limit: float = 60.0, need: float | None = None, start=None,
-                   should_cancel=None, pairs=None):
-    """Solve the covering IP (with the registration flow when `need` is given).
+def solve_cover_ip(inst: CoverInstance, time_limit: float = 60.0, pairs=None, should_cancel=None):
+    """Solve the covering IP (with the registration flow over `pairs` when given).
 
     Parameters
     ----------
-    need : overlap (rows) two views must share to register; None = no registration constraint
-    start : a feasible cover the caller holds (kept by the caller when HiGHS finds nothing better)
-    pairs : (p, 2) the registrable pairs when the caller has them already (`registrable_pairs(inst, need)`)
+    pairs : (p, 2) int, the registrable pairs k < j (`RegistrationGraph.pairs`); None = no registration
+        constraint. No MIP start is passed: highspy 1.16's sparse setSolution was seen to leave the model
+        in a state whose reported optimum disagreed with its solution; the caller keeps its own incumbent.
 
     Returns
     -------
@@ -202,15 +186,8 @@ def solve_cover_ip(inst: CoverInstance, time_limit: float = 60.0, need: float | 
     """
     highspy = _highs()
     t0 = time.perf_counter()
-    if need is None or need <= 0:
-        pairs = None
-    elif pairs is None:
-        pairs = registrable_pairs(inst, need)
     model, x = _build(inst, pairs)
     h = model.highs(True, time_limit - (time.perf_counter() - t0))
-    # No MIP start is passed: highspy 1.16's sparse setSolution was seen to leave the model in a state
-    # whose reported optimum disagreed with its solution. The caller keeps its own incumbent instead.
-    del start
     if should_cancel is not None:
         _install_cancel(h, should_cancel)
     h.run()

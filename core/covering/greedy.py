@@ -30,8 +30,7 @@ import time
 import numpy as np
 
 from ..errors import PlanCancelled
-from ..registration import (check_threshold, components, is_connected, normalizer, overlaps_with,
-                            registration_edges, sigma_matrix)
+from ..registration import RegistrationGraph, check_threshold
 from ..sparse import SparseBoolMatrix, gather_runs
 from .result import CoverResult, check_target
 
@@ -44,8 +43,7 @@ class _State:
         self.costs = np.ones(matrix.n_cols) if costs is None else np.asarray(costs, dtype=np.float64)
         self.weights = np.asarray(weights, dtype=np.float64)
         self.rows = matrix.by_row()
-        cols = np.repeat(np.arange(matrix.n_cols), matrix.column_counts())
-        self.gain = np.bincount(cols, weights=self.weights[matrix.indices], minlength=matrix.n_cols)
+        self.gain = np.bincount(matrix.col_of_entry, weights=self.weights[matrix.indices], minlength=matrix.n_cols)
         self.covered = np.zeros(matrix.n_rows, dtype=bool)
         self.chosen = np.zeros(matrix.n_cols, dtype=bool)
         coverable = matrix.coverable()
@@ -107,40 +105,30 @@ def greedy(matrix: SparseBoolMatrix, weights, target_coverage: float = 1.0, prog
 
 
 def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: float = 1.0,
-                        threshold: float = 0.2, progress=None, should_cancel=None, costs=None, initial=None):
+                        threshold: float = 0.2, progress=None, should_cancel=None, costs=None, initial=None,
+                        graph: RegistrationGraph | None = None):
     """Greedy covering whose every next view registers with a chosen one; bridges when needed.
 
-    `initial` (connected columns) continues from a partial plan instead of starting afresh.
+    `initial` (connected columns) continues from a partial plan instead of starting afresh; `graph`, the
+    candidates' registration graph at `threshold`, when the caller has it (built here otherwise).
     """
     t0 = time.perf_counter()
     target = check_target(target_coverage)
     threshold = check_threshold(threshold)
     state, result = _State(matrix, weights, costs), CoverResult()
-    m_s = normalizer(matrix)
-    need = threshold * m_s
+    if graph is None:
+        graph = RegistrationGraph(matrix, threshold, should_cancel=should_cancel,
+                                  progress=None if progress is None else lambda f, t: progress(0.3 * f, t))
     # A connected plan lives inside one component of the candidates' registration graph:
     # plan in the one that can measure the most area (or the one the initial views are in).
-    label = components(matrix, state.rows, need,
-                       progress=None if progress is None else lambda f, t: progress(0.3 * f, t),
-                       should_cancel=should_cancel)
-    if initial:
-        best = int(label[initial[0]])
-    else:
-        cols = np.repeat(np.arange(matrix.n_cols), matrix.column_counts())
-        n_labels = int(label.max()) + 1
-        # each (row, component) once: the area each component can measure
-        key = np.unique(matrix.indices.astype(np.int64) * n_labels + label[cols])
-        reach = np.bincount(key % n_labels, weights=state.weights[key // n_labels], minlength=n_labels)
-        best = int(np.argmax(reach)) if len(reach) else 0
+    label = graph.labels
+    best = int(label[initial[0]]) if initial else _widest_component(matrix, label, state.weights)
     allowed = label == best
     registrable = np.zeros(matrix.n_cols, dtype=bool)
 
-    def overlaps(j):
-        return overlaps_with(matrix, state.rows, j)
-
     def choose(j, bridge=False):
         _record(result, state, j, bridge)
-        registrable[overlaps(j) >= need] = True
+        registrable[graph.neighbours_of(j)] = True
 
     last_report = [time.perf_counter()]
 
@@ -174,7 +162,7 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
         else:
             if not (state.gain[allowed] > 0).any():
                 break        # the component measures nothing more: no bridge can lead anywhere
-            bridge = _bridge(state, open_, overlaps, need, poll)
+            bridge = _bridge(state, open_, graph, poll)
             if bridge is None:
                 break
             choose(bridge, bridge=True)
@@ -185,13 +173,35 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
         lost = 1.0 - state.covered_weight / max(state.coverable_weight, 1e-300)
         result.message = (f"{100 * lost:.2f}% of the coverable area is measurable only by views that do not "
                           f"register (t_r = {threshold:g}) with the views that measure the most: the candidates' "
-                          f"registration graph has {int(label.max()) + 1} components")
+                          f"registration graph has {graph.n_components} components")
     result.seconds = time.perf_counter() - t0
     result.cost = float(state.costs[result.selected].sum())
     return result
 
 
-def _bridge(state: _State, frontier, overlaps, need, poll=None):
+def _widest_component(matrix: SparseBoolMatrix, label, weights) -> int:
+    """The component whose candidates together measure the most weight (lowest label on ties). O(nnz)."""
+    n_labels = int(label.max()) + 1 if len(label) else 0
+    if n_labels <= 1:
+        return 0
+    entry_label = label[matrix.col_of_entry]
+    dtype = np.int16 if n_labels < 2 ** 15 else np.int64     # a 16-bit stable sort is a radix sort
+    order = np.argsort(entry_label.astype(dtype), kind="stable")
+    rows = matrix.indices[order]
+    bounds = np.searchsorted(entry_label[order], np.arange(n_labels + 1))
+    reach = np.zeros(n_labels)
+    mark = np.zeros(matrix.n_rows, dtype=bool)
+    for c in range(n_labels):
+        run = rows[bounds[c]:bounds[c + 1]]
+        if len(run):
+            mark[run] = True
+            distinct = np.flatnonzero(mark) if 16 * len(run) > matrix.n_rows else np.unique(run)
+            reach[c] = float(weights[distinct].sum())
+            mark[run] = False
+    return int(np.argmax(reach))
+
+
+def _bridge(state: _State, frontier, graph: RegistrationGraph, poll=None):
     """First step of a shortest registration path from the chosen views to a view that adds coverage.
 
     Breadth-first search over candidates, starting at the unchosen registrable
@@ -206,11 +216,12 @@ def _bridge(state: _State, frontier, overlaps, need, poll=None):
     origin[start] = start
     level = start
     while len(level):
-        nxt_nodes, nxt_origin = [], []
+        nxt_nodes = []
         for k in level:   # level order is ascending origin index, so the first found wins ties
             if poll is not None:
                 poll()
-            reach = np.flatnonzero((overlaps(int(k)) >= need) & ~seen)
+            reach = graph.neighbours_of(int(k))
+            reach = reach[~seen[reach]]
             if len(reach) == 0:
                 continue
             if (state.gain[reach] > 0).any():
@@ -218,7 +229,6 @@ def _bridge(state: _State, frontier, overlaps, need, poll=None):
             seen[reach] = True
             origin[reach] = origin[k]
             nxt_nodes.append(reach)
-            nxt_origin.append(origin[reach])
         if not nxt_nodes:
             return None
         nodes = np.concatenate(nxt_nodes)
@@ -226,24 +236,12 @@ def _bridge(state: _State, frontier, overlaps, need, poll=None):
     return None
 
 
-def connected_under(matrix: SparseBoolMatrix, threshold: float):
-    """A predicate: do these columns form a connected registration graph at `threshold` (contract sigma)?"""
-    m_s = normalizer(matrix)
-
-    def keep(columns):
-        if not columns:
-            return False
-        if threshold <= 0 or len(columns) == 1:
-            return True
-        return is_connected(len(columns), registration_edges(sigma_matrix(matrix, columns, m_s), threshold))
-    return keep
-
-
-def ordered(matrix: SparseBoolMatrix, weights, columns, threshold: float, costs=None, seconds=0.0):
+def ordered(matrix: SparseBoolMatrix, weights, columns, threshold: float, costs=None, seconds=0.0,
+            graph: RegistrationGraph | None = None):
     """A CoverResult of `columns` in acquisition order: each next view the one adding most area that
     registers with an earlier one (when t_r > 0)."""
     state, result = _State(matrix, weights, costs), CoverResult()
-    m_s = normalizer(matrix)
+    graph = graph or RegistrationGraph(matrix, threshold)
     left = sorted(set(int(j) for j in columns))
     registrable = np.zeros(matrix.n_cols, dtype=bool)
     while left:
@@ -254,7 +252,7 @@ def ordered(matrix: SparseBoolMatrix, weights, columns, threshold: float, costs=
         gain = np.where(mask, state.gain, -1.0)
         j = int(np.argmax(gain))
         _record(result, state, j)
-        registrable |= overlaps_with(matrix, state.rows, j) >= threshold * m_s
+        registrable[graph.neighbours_of(j)] = True
         left.remove(j)
     result.cost = float(state.costs[result.selected].sum())
     result.seconds = seconds

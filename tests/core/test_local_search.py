@@ -10,6 +10,7 @@ from core.covering.lagrangian import subgradient
 from core.covering.local_search import penalty_search, row_weighting_search
 from core.sparse import SparseBoolMatrix
 from core.covering.instance import CoverInstance, complete, drop_redundant
+from optional_packages import needs_highspy
 
 
 def random_cover_instance(seed, rows=80, cols=240, density=0.06, unicost=True):
@@ -24,6 +25,7 @@ def greedy_cover(inst):
     return drop_redundant(inst, complete(inst, []))
 
 
+@needs_highspy
 @pytest.mark.parametrize("seed", range(4))
 def test_rwls_reaches_the_highs_optimum_on_unit_costs(seed):
     inst = random_cover_instance(seed)
@@ -35,6 +37,7 @@ def test_rwls_reaches_the_highs_optimum_on_unit_costs(seed):
     assert len(found) == len(optimum_cols) <= len(start)
 
 
+@needs_highspy
 @pytest.mark.parametrize("seed", range(4))
 def test_penalty_search_and_best_on_costs_against_the_highs_optimum(seed):
     inst = random_cover_instance(seed, unicost=False)
@@ -77,6 +80,7 @@ def test_search_is_deterministic_by_seed_and_keeps_to_its_columns(search):
     assert inst.feasible(runs[0]) and inst.cost(runs[0]) <= inst.cost(start)
 
 
+@needs_highspy
 def test_best_on_unit_costs_reaches_the_optimum_greedy_misses():
     inst = random_cover_instance(5, rows=100, cols=300, density=0.04)
     optimum_cols, _, proven, _ = exact.solve_cover_ip(inst, time_limit=60)
@@ -88,6 +92,7 @@ def test_best_on_unit_costs_reaches_the_optimum_greedy_misses():
     assert bound <= len(optimum_cols) + 1e-9
 
 
+@needs_highspy
 def test_cheapest_columns_search_when_they_alone_cover():
     # Like OR-Library's NRF: 1,000 columns of cost 1-100, of which the 40 of cost 1 cover every row;
     # the optimum is a unit-cost cover among those.

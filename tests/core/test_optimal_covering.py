@@ -17,6 +17,7 @@ from core.sparse import SparseBoolMatrix
 from core.covering.orlib import read_orlib
 from core.registration import is_connected, normalizer, registration_edges, sigma_matrix
 from core.covering.instance import CoverInstance
+from optional_packages import needs_highspy
 
 
 def random_instance(rng, rows=14, cols=10, density=0.3):
@@ -44,6 +45,7 @@ def brute_force(matrix, costs, target=1.0, weights=None, threshold=None):
     return best
 
 
+@needs_highspy
 @pytest.mark.parametrize("seed", range(8))
 def test_exact_and_best_match_brute_force(seed):
     rng = np.random.default_rng(seed)
@@ -59,6 +61,7 @@ def test_exact_and_best_match_brute_force(seed):
         assert CoverInstance(matrix, costs, w).feasible(res.selected)
 
 
+@needs_highspy
 @pytest.mark.parametrize("seed", range(5))
 def test_registration_constrained_optimum(seed):
     rng = np.random.default_rng(100 + seed)
@@ -83,6 +86,7 @@ def test_registration_constrained_optimum(seed):
         assert all((sig[i, :i] >= threshold).any() for i in range(1, k))
 
 
+@needs_highspy
 def test_partial_covering_optimum():
     rng = np.random.default_rng(7)
     matrix, costs = random_instance(rng, rows=14, cols=10)
@@ -120,6 +124,7 @@ def test_best_is_deterministic_by_seed_and_gains_over_greedy():
     assert costs[runs[0]].sum() < greedy.cost
 
 
+@needs_highspy
 def test_view_costs_steer_greedy_to_cheaper_views():
     # two columns cover the same rows; the cheaper one is taken when costs differ
     matrix = SparseBoolMatrix.from_dense(np.array([[1, 1, 0], [1, 1, 0], [0, 0, 1]], bool))
@@ -137,6 +142,7 @@ def test_time_limit_must_be_positive():
             covering.solve("best", matrix, np.ones(3), time_limit=bad)
 
 
+@needs_highspy
 def test_highs_prints_nothing(capfd):
     # highspy's constructor writes a banner to the process's stdout unless output is off before it logs;
     # the CLI summary and the OR-Library table are read by scripts.
@@ -162,6 +168,7 @@ def test_missing_highspy_is_reported_clearly(monkeypatch):
     monkeypatch.setattr(exact, "_HIGHS", None)
 
 
+@needs_highspy
 def test_orlib_reader(tmp_path):
     f = tmp_path / "tiny.txt"
     f.write_text("3 4\n 2 3 4\n 5\n2 1 2\n1 3\n3 2 3\n 4\n")
@@ -186,7 +193,7 @@ def test_orlib_reader_names_the_broken_line(tmp_path, text, message):
         read_orlib(f)
 
 
-@pytest.mark.parametrize("method", ["best", "exact"])
+@pytest.mark.parametrize("method", ["best", pytest.param("exact", marks=needs_highspy)])
 def test_cancel_stops_best_and_exact_and_progress_is_reported(method):
     from core.errors import PlanCancelled
     import time
@@ -205,7 +212,7 @@ def test_cancel_stops_best_and_exact_and_progress_is_reported(method):
     assert reports[-1][1].startswith(method)
 
 
-@pytest.mark.parametrize("method", ["best", "exact"])
+@pytest.mark.parametrize("method", ["best", pytest.param("exact", marks=needs_highspy)])
 def test_unmeetable_target_still_gets_the_reachable_part_optimised(method):
     # Columns 0-12 and an island column 13 (rows 24, 25) that registers with nobody: no connected plan
     # covers everything. Registration-greedy covers what its component can with 7 views; 5 suffice.
@@ -230,6 +237,7 @@ def test_unmeetable_target_still_gets_the_reachable_part_optimised(method):
         assert opt <= len(result.selected) < len(rg.selected) and result.lower_bound <= opt
 
 
+@needs_highspy
 def test_exact_without_the_flow_model_when_it_would_be_too_large(monkeypatch):
     # Above FLOW_MAX_PAIRS registrable pairs exact keeps to the covering IP's bound and the heuristic's plan.
     rng = np.random.default_rng(104)
@@ -241,7 +249,7 @@ def test_exact_without_the_flow_model_when_it_would_be_too_large(monkeypatch):
     calls = []
     real = exact.solve_cover_ip
     monkeypatch.setattr(solvers.exact_mod, "solve_cover_ip",
-                        lambda *a, **k: calls.append(k.get("need")) or real(*a, **k))
+                        lambda *a, **k: calls.append(k.get("pairs")) or real(*a, **k))
     result = covering.solve("exact", matrix, np.ones(matrix.n_rows), threshold=threshold, time_limit=5)
     assert calls == [None]                      # only the unconstrained covering IP was built
     assert is_connected(len(result.selected),
