@@ -195,5 +195,6 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
                                    costs=costs, home=settings.home_position(mesh))
     backend = getattr(caster, "name", type(caster).__name__)
     # Not part of the contract's blocks (timing holds seconds only): what the run did, for diagnosis.
-    document["diagnostics"] = {"backend": backend, "measurability": dict(matrix.stats)}
+    document["diagnostics"] = {"backend": backend, "measurability": dict(matrix.stats),
+                               "registration_graph": dict(cover.graph)}
     return PlanResult(mesh, samples, cands, matrix, cover, sigma, edges, connected, timing, document, backend)

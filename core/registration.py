@@ -339,6 +339,7 @@ class RegistrationGraph:
                     self.progress(done / v, f"registration graph {done}/{v} candidates")
             label_count += 1
         self.stats["seconds_components"] = time.perf_counter() - t
+        self.stats["components"] = label_count
         return label
 
     @property

@@ -24,6 +24,15 @@ from ..errors import PlanCancelled, PlanInputError
 from .instance import CoverInstance
 
 _HIGHS = None
+# Above this many matrix entries HiGHS is not given the model: on the bunny at 10,000 x 10,000 (12.4 M
+# entries) the LP with a 6 s limit returned nothing after 14.8 s and the IP nothing after 15.4 s (building
+# the model and presolve do not stop at the time limit); at 2,000 x 2,000 (1 M) both work.
+HIGHS_MAX_ENTRIES = 4_000_000
+
+
+def highs_fits(inst: CoverInstance) -> bool:
+    """Whether the instance is small enough for HiGHS to answer within a time limit (HIGHS_MAX_ENTRIES)."""
+    return inst.matrix.nnz <= HIGHS_MAX_ENTRIES
 
 
 def highs_status():
@@ -39,7 +48,8 @@ def highs_status():
     return _HIGHS
 
 
-def _highs():
+def require_highspy():
+    """The highspy module; a PlanInputError with the install hint when it is missing."""
     ok, message = highs_status()
     if not ok:
         raise PlanInputError(message)
@@ -85,7 +95,7 @@ class _Model:
         self.v.append(np.asarray(value_of_entry, dtype=np.float64))
 
     def highs(self, integer: bool, time_limit: float):
-        highspy = _highs()
+        highspy = require_highspy()
         lp = highspy.HighsLp()
         n, m = len(self.cost), len(self.rows_lower)
         lp.num_col_, lp.num_row_ = n, m
@@ -159,7 +169,7 @@ def _build(inst: CoverInstance, pairs=None):
 
 def lp_bound(inst: CoverInstance, time_limit: float = 60.0) -> float:
     """The LP relaxation's optimum (a lower bound), or -inf when HiGHS did not finish."""
-    highspy = _highs()
+    highspy = require_highspy()
     model, _ = _build(inst)
     h = model.highs(False, time_limit)
     h.run()
@@ -184,7 +194,7 @@ def solve_cover_ip(inst: CoverInstance, time_limit: float = 60.0, pairs=None, sh
     optimal : bool
     seconds : float
     """
-    highspy = _highs()
+    highspy = require_highspy()
     t0 = time.perf_counter()
     model, x = _build(inst, pairs)
     h = model.highs(True, time_limit - (time.perf_counter() - t0))

@@ -176,6 +176,7 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
                           f"registration graph has {graph.n_components} components")
     result.seconds = time.perf_counter() - t0
     result.cost = float(state.costs[result.selected].sum())
+    result.graph = graph.stats
     return result
 
 

@@ -25,6 +25,7 @@ class CoverResult:
     cost : float, sum of the chosen views' costs
     lower_bound : float or None, a proven lower bound on the optimal cost (best, exact)
     optimal : bool, whether the cost is proven optimal
+    graph : dict, what building the candidates' registration graph took (RegistrationGraph.stats)
     """
 
     selected: list = field(default_factory=list)
@@ -37,6 +38,7 @@ class CoverResult:
     cost: float = 0.0
     lower_bound: float | None = None
     optimal: bool = False
+    graph: dict = field(default_factory=dict)
 
 
 def check_target(target) -> float:

@@ -13,7 +13,7 @@ from . import exact as exact_mod
 from .best import best_cover, search_budget
 from .greedy import greedy, ordered, registration_greedy
 from .instance import CoverInstance
-from .lagrangian import lower_bound_value
+from .lagrangian import lower_bound_value, subgradient
 from .result import CoverResult, check_target, check_time_limit
 
 SOLVERS = ("greedy", "registration-greedy", "best", "exact")
@@ -22,6 +22,7 @@ LP_SHARE = 0.2            # best: at most this share goes to the LP bound (HiGHS
 FREE_IP_SHARE = 0.25      # exact: the covering IP without the registration constraint (a bound, maybe the plan)
 INCUMBENT_SHARE = 0.25    # exact: best's heuristic for an incumbent before the flow model
 INCUMBENT_MAX_SECONDS = 10.0
+LAGRANGIAN_BOUND_SHARE = 0.1   # best and exact without HiGHS's LP: the subgradient bound (full covering)
 # Above this many registrable pairs exact does not build the flow model (see solve_exact).
 FLOW_MAX_PAIRS = 100_000
 
@@ -112,26 +113,47 @@ class _Problem:
                                           and result.cost <= result.lower_bound + 1e-9))
         result.target_met = self.inst.feasible(result.selected) and not self.missed
         result.message = self.missed
+        result.graph = self.graph.stats if self.graph is not None else {}
         return result
 
 
 def solve_best(problem: _Problem):
     """best: the LP bound first (inside the limit: reaching it ends the heuristic early), then best_cover."""
     inst = problem.inst
-    have_highs = exact_mod.highs_status()[0]
-    lp = exact_mod.lp_bound(inst, time_limit=LP_SHARE * problem.time_limit) if have_highs else -np.inf
+    use_highs = exact_mod.highs_status()[0] and exact_mod.highs_fits(inst)
+    lp = exact_mod.lp_bound(inst, time_limit=LP_SHARE * problem.time_limit) if use_highs else -np.inf
+    if not use_highs:
+        lp = lagrangian_bound(problem)
     # The search's step count from the whole limit, not from what the LP left: the same plan every run.
     columns, bound = problem.run_best(problem.time_limit - problem.elapsed(), lp,
                                       search_budget(inst, problem.time_limit))
     bound = max(bound, lp)
-    if not have_highs and not inst.full:
+    if not use_highs and not inst.full:
         bound = max(bound, trivial_bound(inst))
     return columns, bound, False
 
 
+def lagrangian_bound(problem: _Problem) -> float:
+    """The subgradient bound of full covering within LAGRANGIAN_BOUND_SHARE of the limit (-inf otherwise).
+
+    Unconstrained full covering computes its own inside best_cover.
+    """
+    if not (problem.inst.full and problem.constrained):
+        return -np.inf
+    deadline = time.perf_counter() + LAGRANGIAN_BOUND_SHARE * problem.time_limit
+    return subgradient(problem.inst, problem.inst.cost(problem.start.selected), deadline,
+                       should_cancel=problem.should_cancel)[0]
+
+
 def solve_exact(problem: _Problem):
-    """exact: the covering IP, with the registration flow when t_r > 0 and the pairs are few enough."""
+    """exact: the covering IP, with the registration flow when t_r > 0 and the pairs are few enough.
+
+    An instance above HIGHS_MAX_ENTRIES gets best's plan and bound instead: HiGHS would not answer in time.
+    """
     inst, keep = problem.inst, problem.keep
+    exact_mod.require_highspy()
+    if not exact_mod.highs_fits(inst):
+        return solve_best(problem)
     incumbent, bound, optimal = problem.start.selected, -np.inf, False
     if problem.constrained:
         # The unconstrained optimum bounds the constrained one from below, and ends the search
