@@ -1,3 +1,19 @@
-"""Scan Planner: plan 3D scans of a known model (Blender extension root)."""
+"""Scan Planner: plan 3D scans of a known model (Blender extension root).
 
-from .addon import register, unregister  # noqa: F401
+Registration only, as Blender's node_wrangler: each layer registers its own classes, in order (addon's
+settings and preferences, then the operators, then the panels that call them), and unregisters in reverse.
+"""
+
+from . import addon, operators, panels
+
+_packages = (addon, operators, panels)
+
+
+def register():
+    for package in _packages:
+        package.register()
+
+
+def unregister():
+    for package in reversed(_packages):
+        package.unregister()

@@ -1,16 +1,16 @@
-"""Blender glue: registration, settings, mesh extraction, the BVH ray caster, scene building, the CLI."""
+"""Blender glue: settings, mesh extraction, the BVH ray caster, scene building, the planning job, the CLI.
 
-from .. import operators, panels
+Imports point downward only (panels -> operators -> addon -> core): nothing here imports operators/ or
+panels/, so the command line (cli.py, commands.py) loads no UI class. The extension root registers this
+package first, then operators/ and panels/.
+"""
+
 from . import properties
-
-_packages = (properties, operators, panels)
 
 
 def register():
-    for package in _packages:
-        package.register()
+    properties.register()
 
 
 def unregister():
-    for package in reversed(_packages):
-        package.unregister()
+    properties.unregister()

@@ -5,7 +5,8 @@
 
 Run as a script, this file loads the extension package from the folder above
 it (through importlib, without touching sys.path) and calls
-`addon.commands.main`.
+`addon.commands.main`; the package's add-on registration (its __init__.py,
+which imports operators/ and panels/) is not run, so no UI class is loaded.
 """
 
 import os
@@ -17,8 +18,12 @@ def _script_argv(argv):
     return argv[argv.index("--") + 1:] if "--" in argv else argv[1:]
 
 
-def load_package(name="_scan_planner_cli"):
-    """Import the extension folder above this file as package `name` (once) and return it."""
+def load_package(name="_scan_planner_cli", ui=True):
+    """Import the extension folder above this file as package `name` (once) and return it.
+
+    With `ui` False the package's __init__.py (register/unregister, importing operators/ and panels/)
+    is not executed: `core` and `addon` import below it as usual, the UI never does.
+    """
     import importlib.util
 
     if name in sys.modules:
@@ -28,14 +33,15 @@ def load_package(name="_scan_planner_cli"):
                                                   submodule_search_locations=[root])
     package = importlib.util.module_from_spec(spec)
     sys.modules[name] = package
-    spec.loader.exec_module(package)
+    if ui:
+        spec.loader.exec_module(package)
     return package
 
 
 def _run_as_script():
     import importlib
 
-    package = load_package()
+    package = load_package(ui=False)
     commands = importlib.import_module(package.__name__ + ".addon.commands")
     sys.stdout.flush()
     code = commands.main(_script_argv(sys.argv))

@@ -22,6 +22,7 @@ from ..core.pipeline import VIEW_COSTS, PlanSettings, plan_scan
 from ..core.plan import save_document, write_atomic
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, preset
 from . import planning, render, target
+from .defaults import BACKEND, PLAN, SENSOR_TYPE
 from .planning import summary_line
 
 PROG = "scan-planner"
@@ -39,7 +40,8 @@ def build_parser():
     p.add_argument("mesh", nargs="?", help="mesh file (.obj .ply .stl .glb .gltf .fbx .blend); default: Suzanne")
     p.add_argument("--object", help="object name (in a .blend, or of the imported file)")
     p.add_argument("--scale", type=float, default=1.0, help="scale applied to the target (default 1)")
-    p.add_argument("--sensor", choices=SENSOR_TYPES, help="sensor type (default: the preset's, else triangulation)")
+    p.add_argument("--sensor", choices=SENSOR_TYPES,
+                   help=f"sensor type (default: the preset's, else {SENSOR_TYPE})")
     p.add_argument("--preset", help="sensor preset (see the presets command)")
     p.add_argument("--range", type=float, nargs=2, metavar=("MIN", "MAX"), help="working range, metres")
     p.add_argument("--fov", type=float, nargs=2, metavar=("H", "V"), help="field of view, degrees")
@@ -51,24 +53,29 @@ def build_parser():
     p.add_argument("--min-density", type=float, help="required points per metre on the surface")
     p.add_argument("--frustum-margin", type=float, help="fraction the planning frustum is shrunk by")
     p.add_argument("--standoff", type=float, help="optimal standoff, metres (default: the preset's)")
-    p.add_argument("--samples", type=int, default=2000, help="surface samples (default 2000)")
-    p.add_argument("--candidates", type=int, default=1000, help="candidate views (default 1000)")
-    p.add_argument("--candidate-method", choices=CANDIDATE_METHODS,
+    p.add_argument("--samples", type=int, default=PLAN["samples"], help="surface samples (default %(default)s)")
+    p.add_argument("--candidates", type=int, default=PLAN["candidates"],
+                   help="candidate views (default %(default)s)")
+    p.add_argument("--candidate-method", choices=CANDIDATE_METHODS, default=PLAN["candidate_method"],
                    help="candidate generation (default: normal-offset, tripod-grid for tls)")
-    p.add_argument("--solver", default="registration-greedy", help=f"covering solver: {', '.join(SOLVERS)}")
-    p.add_argument("--registration-threshold", type=float, default=0.2, metavar="T", help="t_r in [0, 1]")
-    p.add_argument("--target-coverage", type=float, default=1.0, metavar="F", help="fraction of coverable area")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--time-limit", type=float, default=10.0, metavar="S",
-                   help="seconds for the best and exact solvers (default 10)")
-    p.add_argument("--view-cost", choices=VIEW_COSTS, default="unit",
+    p.add_argument("--solver", default=PLAN["solver"],
+                   help=f"covering solver: {', '.join(SOLVERS)} (default %(default)s)")
+    p.add_argument("--registration-threshold", type=float, default=PLAN["registration_threshold"], metavar="T",
+                   help="t_r in [0, 1] (default %(default)s)")
+    p.add_argument("--target-coverage", type=float, default=PLAN["target_coverage"], metavar="F",
+                   help="fraction of coverable area (default %(default)s)")
+    p.add_argument("--seed", type=int, default=PLAN["seed"], help="same seed, same plan (default %(default)s)")
+    p.add_argument("--time-limit", type=float, default=PLAN["time_limit"], metavar="S",
+                   help="seconds for the best and exact solvers (default %(default)s)")
+    p.add_argument("--view-cost", choices=VIEW_COSTS, default=PLAN["view_cost"],
                    help="cost of a view: unit; distance (1 + --cost-per-metre x distance to --home); "
                         "given (--costs FILE)")
-    p.add_argument("--home", type=float, nargs=3, metavar=("X", "Y", "Z"),
+    p.add_argument("--home", type=float, nargs=3, metavar=("X", "Y", "Z"), default=PLAN["home"],
                    help="home pose of the positioner for --view-cost distance (default: above the target)")
-    p.add_argument("--cost-per-metre", type=float, default=1.0, help="for --view-cost distance (default 1)")
+    p.add_argument("--cost-per-metre", type=float, default=PLAN["cost_per_metre"],
+                   help="for --view-cost distance (default %(default)s)")
     p.add_argument("--costs", metavar="FILE", help="one cost per candidate (.npy, or text) for --view-cost given")
-    p.add_argument("--backend", choices=("auto", "bvh", "embree"), default="auto",
+    p.add_argument("--backend", choices=("auto", "bvh", "embree"), default=BACKEND,
                    help="ray casting: Blender's BVH tree or Embree (auto: Embree when installed)")
     p.add_argument("--out", metavar="PLAN.json", help="view-plan JSON to write")
     p.add_argument("--blend", metavar="FILE.blend", help="save the scene with the plan")
@@ -85,7 +92,7 @@ def sensor_from_args(args):
         if args.sensor is not None and args.sensor != sensor.type:
             raise PlanInputError(f"preset '{args.preset}' is a {sensor.type} sensor, not {args.sensor}")
     else:
-        sensor = preset(DEFAULT_PRESET[args.sensor or "triangulation"])
+        sensor = preset(DEFAULT_PRESET[args.sensor or SENSOR_TYPE])
     if args.fov is not None and sensor.type == "tls":
         raise PlanInputError("a tls sensor takes --vertical-fov TOP BOTTOM, not --fov")
     if args.vertical_fov is not None and sensor.type != "tls":
@@ -220,14 +227,18 @@ def cmd_presets():
     return 0
 
 
+def settings_from_args(args):
+    """The validated PlanSettings of `plan`'s arguments."""
+    return PlanSettings(sensor=sensor_from_args(args), samples=args.samples, candidates=args.candidates,
+                        candidate_method=args.candidate_method, solver=args.solver,
+                        registration_threshold=args.registration_threshold,
+                        target_coverage=args.target_coverage, seed=args.seed, time_limit=args.time_limit,
+                        view_cost=args.view_cost, home=args.home, cost_per_metre=args.cost_per_metre,
+                        costs=read_costs(args.costs) if args.costs else None).validated()
+
+
 def cmd_plan(args):
-    sensor = sensor_from_args(args)
-    settings = PlanSettings(sensor=sensor, samples=args.samples, candidates=args.candidates,
-                            candidate_method=args.candidate_method, solver=args.solver,
-                            registration_threshold=args.registration_threshold,
-                            target_coverage=args.target_coverage, seed=args.seed, time_limit=args.time_limit,
-                            view_cost=args.view_cost, home=args.home, cost_per_metre=args.cost_per_metre,
-                            costs=read_costs(args.costs) if args.costs else None).validated()
+    settings = settings_from_args(args)
     if not (math.isfinite(args.scale) and args.scale > 0):
         raise PlanInputError(f"--scale must be a positive number, got {args.scale:g}")
     for path, option in ((args.out, "--out"), (args.blend, "--blend"), (args.render, "--render"),
@@ -245,7 +256,7 @@ def cmd_plan(args):
     if args.dump_matrix:
         dump_matrix(args.dump_matrix, result)
     if args.render:
-        render.render_plan(os.path.abspath(args.render), objects, doc)
+        render.render_plan(os.path.abspath(args.render), doc)
     if args.blend:
         bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.blend), check_existing=False)
     print(summary(result))

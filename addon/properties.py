@@ -10,6 +10,7 @@ from ..core.candidates import METHODS
 from ..core.covering import SOLVERS
 from ..core.pipeline import PlanSettings
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, Sensor
+from .defaults import BACKEND, PLAN, PRESET, SENSOR, SENSOR_TYPE, TLS_SENSOR
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]     # the extension's own package (preferences' bl_idname)
 
@@ -89,50 +90,52 @@ def _f(name, description, default, unit_kind=None, **kw):
     return FloatProperty(name=name, description=description, default=default, **kw)
 
 
-_DEFAULT = PRESETS["desktop-triangulation"]
-
-
 class ScanPlannerSettings(bpy.types.PropertyGroup):
     """Everything the sidebar sets and shows."""
 
-    sensor_type: EnumProperty(name="Sensor", items=SENSOR_ITEMS, default="triangulation",
+    sensor_type: EnumProperty(name="Sensor", items=SENSOR_ITEMS, default=SENSOR_TYPE,
                               description="Kind of scanner", update=_sensor_type_changed)
-    preset: EnumProperty(name="Preset", items=PRESET_ITEMS, default="desktop-triangulation",
+    preset: EnumProperty(name="Preset", items=PRESET_ITEMS, default=PRESET,
                          description="Named instrument; choosing one fills the parameters", update=_apply_preset)
-    range_min: _f("Range Min", "Nearest measurable depth (distance for a TLS)", _DEFAULT.range[0], "DISTANCE")
-    range_max: _f("Range Max", "Farthest measurable depth (distance for a TLS)", _DEFAULT.range[1], "DISTANCE")
-    standoff: _f("Standoff", "Optimal scanning distance", _DEFAULT.standoff, "DISTANCE")
-    fov_h: _f("Horizontal FOV", "Horizontal field of view", _DEFAULT.fov[0], "ANGLE", min=1e-3, max=math.radians(179.9))
-    fov_v: _f("Vertical FOV", "Vertical field of view", _DEFAULT.fov[1], "ANGLE", min=1e-3, max=math.radians(179.9))
-    vfov_top: _f("Top Blind Angle", "TLS: blind cone around the zenith", 0.0, "ANGLE", min=0.0, max=math.radians(179))
-    vfov_bottom: _f("Bottom Blind Angle", "TLS: blind cone below the scanner", 30.0, "ANGLE", min=0.0,
-                    max=math.radians(179))
+    range_min: _f("Range Min", "Nearest measurable depth (distance for a TLS)", SENSOR.range[0], "DISTANCE")
+    range_max: _f("Range Max", "Farthest measurable depth (distance for a TLS)", SENSOR.range[1], "DISTANCE")
+    standoff: _f("Standoff", "Optimal scanning distance", SENSOR.standoff, "DISTANCE")
+    fov_h: _f("Horizontal FOV", "Horizontal field of view", SENSOR.fov[0], "ANGLE", min=1e-3, max=math.radians(179.9))
+    fov_v: _f("Vertical FOV", "Vertical field of view", SENSOR.fov[1], "ANGLE", min=1e-3, max=math.radians(179.9))
+    vfov_top: _f("Top Blind Angle", "TLS: blind cone around the zenith", TLS_SENSOR.vertical_fov[0], "ANGLE",
+                 min=0.0, max=math.radians(179))
+    vfov_bottom: _f("Bottom Blind Angle", "TLS: blind cone below the scanner", TLS_SENSOR.vertical_fov[1], "ANGLE",
+                    min=0.0, max=math.radians(179))
     max_incidence: _f("Max Incidence", "Largest angle between the surface normal and the sensor ray",
-                      _DEFAULT.max_incidence, "ANGLE", min=1e-3, max=math.radians(90))
-    baseline: _f("Baseline", "Laser to camera distance of a triangulation scanner", _DEFAULT.baseline, "DISTANCE")
+                      SENSOR.max_incidence, "ANGLE", min=1e-3, max=math.radians(90))
+    baseline: _f("Baseline", "Laser to camera distance of a triangulation scanner", SENSOR.baseline, "DISTANCE")
     angular_step: FloatProperty(name="Angular Step", description="Radians between neighbouring measured points",
-                                default=_DEFAULT.angular_step, min=1e-7, max=0.1, precision=6, update=_mark_custom)
+                                default=SENSOR.angular_step, min=1e-7, max=0.1, precision=6, update=_mark_custom)
     min_density: FloatProperty(name="Min Density", description="Required points per metre (0: no requirement)",
-                               default=0.0, min=0.0, update=_mark_custom)
+                               default=SENSOR.min_density or 0.0, min=0.0, update=_mark_custom)
     frustum_margin: FloatProperty(name="Frustum Margin", description="Fraction the planning frustum is shrunk by",
-                                  default=_DEFAULT.frustum_margin, min=0.0, max=0.9, subtype="FACTOR",
+                                  default=SENSOR.frustum_margin, min=0.0, max=0.9, subtype="FACTOR",
                                   update=_mark_custom)
-    samples: IntProperty(name="Samples", description="Surface samples", default=2000, min=10, max=200000)
-    candidates: IntProperty(name="Candidates", description="Candidate views", default=1000, min=1, max=100000)
+    samples: IntProperty(name="Samples", description="Surface samples", default=PLAN["samples"], min=10,
+                         max=200000)
+    candidates: IntProperty(name="Candidates", description="Candidate views", default=PLAN["candidates"], min=1,
+                            max=100000)
     candidate_method: EnumProperty(name="Method", items=METHOD_ITEMS, default="DEFAULT",
                                    description="How candidate views are generated")
-    solver: EnumProperty(name="Solver", items=SOLVER_ITEMS, default="registration-greedy",
+    solver: EnumProperty(name="Solver", items=SOLVER_ITEMS, default=PLAN["solver"],
                          description="Set-covering method")
-    registration_threshold: FloatProperty(name="Registration Threshold", default=0.2, min=0.0, max=1.0,
-                                          subtype="FACTOR", description="Overlap sigma two scans need to register")
-    target_coverage: FloatProperty(name="Target Coverage", default=1.0, min=0.01, max=1.0, subtype="FACTOR",
-                                   description="Fraction of the coverable area the plan must cover")
-    seed: IntProperty(name="Seed", default=0, min=0, description="Same seed, same plan")
-    time_limit: FloatProperty(name="Time Limit", default=10.0, min=0.1, max=3600.0, subtype="TIME_ABSOLUTE",
-                              unit="TIME_ABSOLUTE", description="Seconds for the best and exact solvers")
-    view_cost: EnumProperty(name="View Cost", items=COST_ITEMS, default="unit",
+    registration_threshold: FloatProperty(name="Registration Threshold", default=PLAN["registration_threshold"],
+                                          min=0.0, max=1.0, subtype="FACTOR",
+                                          description="Overlap sigma two scans need to register")
+    target_coverage: FloatProperty(name="Target Coverage", default=PLAN["target_coverage"], min=0.01, max=1.0,
+                                   subtype="FACTOR", description="Fraction of the coverable area the plan must cover")
+    seed: IntProperty(name="Seed", default=PLAN["seed"], min=0, description="Same seed, same plan")
+    time_limit: FloatProperty(name="Time Limit", default=PLAN["time_limit"], min=0.1, max=3600.0,
+                              subtype="TIME_ABSOLUTE", unit="TIME_ABSOLUTE",
+                              description="Seconds for the best and exact solvers")
+    view_cost: EnumProperty(name="View Cost", items=COST_ITEMS, default=PLAN["view_cost"],
                             description="Cost of a view (Scott's movement cost)")
-    cost_per_metre: FloatProperty(name="Cost per Metre", default=1.0, min=0.0,
+    cost_per_metre: FloatProperty(name="Cost per Metre", default=PLAN["cost_per_metre"], min=0.0,
                                   description="Distance cost per metre from the home position")
     backend: EnumProperty(name="Ray Casting", items=BACKEND_ITEMS, default="DEFAULT",
                           description="Ray-casting backend")
@@ -186,16 +189,28 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     def resolved_backend(self, context) -> str:
         if self.backend != "DEFAULT":
             return self.backend
-        prefs = context.preferences.addons.get(ADDON_PACKAGE)
-        return prefs.preferences.default_backend if prefs else "auto"
+        prefs = preferences(context)
+        return prefs.default_backend if prefs else BACKEND
+
+
+def preferences(context):
+    """The add-on preferences, or None when the package is registered without being an enabled add-on."""
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return addon.preferences if addon else None
+
+
+def default_preset(context) -> str:
+    """The preset the preferences name as the default (the Reset Sensor button's)."""
+    prefs = preferences(context)
+    return prefs.default_preset if prefs else PRESET
 
 
 class ScanPlannerPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_PACKAGE
 
-    default_backend: EnumProperty(name="Ray Casting", items=BACKEND_ITEMS[1:], default="auto",
+    default_backend: EnumProperty(name="Ray Casting", items=BACKEND_ITEMS[1:], default=BACKEND,
                                   description="Backend used when a scene's setting is 'Preferences'")
-    default_preset: EnumProperty(name="Default Preset", items=PRESET_ITEMS[1:], default="desktop-triangulation",
+    default_preset: EnumProperty(name="Default Preset", items=PRESET_ITEMS[1:], default=PRESET,
                                  description="Preset the 'Reset Sensor' button applies")
 
     def draw(self, context):
@@ -209,15 +224,14 @@ class ScanPlannerPreferences(bpy.types.AddonPreferences):
 
 
 classes = (ScanPlannerView, ScanPlannerSettings, ScanPlannerPreferences)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 
 def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
+    _register_classes()
     bpy.types.Scene.scan_planner = PointerProperty(type=ScanPlannerSettings)
 
 
 def unregister():
     del bpy.types.Scene.scan_planner
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+    _unregister_classes()

@@ -10,7 +10,7 @@ from .scene import COLLECTION, OWNED, view_matrix
 RENDER_CAMERA = "Scan Plan Camera"
 
 
-def frame_camera(scene, points, aspect):
+def frame_camera(points, aspect):
     """Put the plan's overview camera where it sees all `points` (n, 3); returns the camera object."""
     coll = bpy.data.collections[COLLECTION]
     cam_ob = bpy.data.objects.get(RENDER_CAMERA)
@@ -35,12 +35,12 @@ def frame_camera(scene, points, aspect):
     return cam_ob
 
 
-def render_plan(filepath, targets, doc, resolution=(1280, 960)):
-    """Render the scene with Workbench into `filepath` (PNG), framing the targets and the views."""
+def render_plan(filepath, doc, resolution=(1280, 960)):
+    """Render the scene with Workbench into `filepath` (PNG), framing the plan's target and views."""
     scene = bpy.context.scene
     pts = [np.asarray(doc["target"]["bbox_min"]), np.asarray(doc["target"]["bbox_max"])]
     pts += [np.asarray(v["position"]) for v in doc["views"]]
-    cam_ob = frame_camera(scene, np.array(pts), resolution[0] / resolution[1])
+    cam_ob = frame_camera(np.array(pts), resolution[0] / resolution[1])
     previous_camera = scene.camera
     scene.camera = cam_ob
     scene.render.engine = "BLENDER_WORKBENCH"

@@ -23,9 +23,8 @@ OWNED = "scan_planner_owned"   # custom property on every object the planner mad
 STATUS_COLOURS = np.array([(0.35, 0.35, 0.35, 1.0), (0.85, 0.08, 0.05, 1.0), (0.10, 0.65, 0.15, 1.0)])
 
 
-def clear_plan(scene=None):
+def clear_plan():
     """Remove everything inside "Scan Plan" (objects and their now unused data); keep other objects."""
-    scene = scene or bpy.context.scene
     coll = bpy.data.collections.get(COLLECTION)
     if coll is None:
         return
@@ -108,9 +107,10 @@ def build_plan(doc, targets, sample_points=None, sample_status=None, scene=None)
     targets : list of mesh objects that were planned against (they get `scan_coverage`)
     sample_points : (s, 3) float or None, world-space samples
     sample_status : (s,) int or None, 0 not coverable, 1 not covered, 2 covered
+    scene : bpy.types.Scene or None, the scene "Scan Plan" is linked into (default: the context's)
     """
     scene = scene or bpy.context.scene
-    clear_plan(scene)
+    clear_plan()
     coll = plan_collection(scene)
     sensor = doc["sensor"]
     diag = float(np.linalg.norm(np.subtract(doc["target"]["bbox_max"], doc["target"]["bbox_min"])))
@@ -140,7 +140,7 @@ def build_plan(doc, targets, sample_points=None, sample_status=None, scene=None)
     return coll
 
 
-def plan_views(scene=None):
+def plan_views():
     """The plan's scanner objects in acquisition order."""
     coll = bpy.data.collections.get(COLLECTION)
     if coll is None:

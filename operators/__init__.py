@@ -1,17 +1,13 @@
-"""Operators (one user action each): plan, clear, export/import, select and look through views."""
+"""Operators (one user action each): plan, clear, reset the sensor, export/import, select and look through views."""
 
 import bpy
 
-from . import plan, plan_file, views
+from .plan import SCANPLANNER_OT_clear_plan, SCANPLANNER_OT_plan_scan
+from .plan_file import SCANPLANNER_OT_export_plan, SCANPLANNER_OT_import_plan
+from .reset_sensor import SCANPLANNER_OT_reset_sensor
+from .views import SCANPLANNER_OT_look_through_view, SCANPLANNER_OT_select_view
 
-classes = plan.classes + plan_file.classes + views.classes
-
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+classes = (SCANPLANNER_OT_plan_scan, SCANPLANNER_OT_clear_plan, SCANPLANNER_OT_reset_sensor,
+           SCANPLANNER_OT_export_plan, SCANPLANNER_OT_import_plan, SCANPLANNER_OT_select_view,
+           SCANPLANNER_OT_look_through_view)
+register, unregister = bpy.utils.register_classes_factory(classes)

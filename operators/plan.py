@@ -5,9 +5,10 @@ import threading
 import bpy
 
 from ..addon import planning, scene
+from ..addon.job import PlanJob
 from ..addon.target import kind_of
-from ..core.errors import PlanCancelled, PlanInputError
-from ..core.pipeline import plan_scan
+from ..core.errors import PlanInputError
+from .poll import check
 
 
 def target_problem(context):
@@ -26,35 +27,7 @@ def target_problem(context):
     return None
 
 
-class PlanJob:
-    """One planning run's state, shared by the modal operator (main thread) and its worker thread.
-
-    The worker only runs `run`: numpy and the ray caster, never bpy; the operator
-    reads `progress` / `text` and sets `cancel_requested`.
-    """
-
-    def __init__(self, mesh, settings, caster, blender_version):
-        self.mesh, self.settings, self.caster, self.blender_version = mesh, settings, caster, blender_version
-        self.progress, self.text, self.cancel_requested = 0.0, "starting", False
-        self.result, self.error = None, None
-
-    def _progress(self, fraction, text):
-        self.progress, self.text = fraction, text
-
-    def run(self):
-        try:
-            self.result = plan_scan(self.mesh, self.settings, self.caster, progress=self._progress,
-                                    should_cancel=lambda: self.cancel_requested,
-                                    blender_version=self.blender_version)
-        except PlanCancelled:
-            self.error = "cancelled"
-        except PlanInputError as exc:
-            self.error = str(exc)
-        except Exception as exc:        # reported, not raised: the modal handler must end cleanly
-            self.error = f"internal error: {exc.__class__.__name__}: {exc}"
-
-
-class SCANPLANNER_OT_plan(bpy.types.Operator):
+class SCANPLANNER_OT_plan_scan(bpy.types.Operator):
     """Plan scanner views that cover the active mesh and register with each other"""
 
     bl_idname = "scan_planner.plan"
@@ -64,12 +37,11 @@ class SCANPLANNER_OT_plan(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         # In the UI the button is disabled with the reason; a script call gets the reason as a report.
-        if context.area is not None:
-            problem = target_problem(context)
-            if problem:
-                cls.poll_message_set(problem)
-                return False
-        return True
+        return context.area is None or check(cls, target_problem(context))
+
+    def _is_modal(self, context):
+        """Modal (a worker thread, progress, Esc) only with a user interface; blocking in background mode."""
+        return not bpy.app.background and context.window is not None
 
     def _start(self, context):
         problem = target_problem(context)
@@ -90,7 +62,7 @@ class SCANPLANNER_OT_plan(bpy.types.Operator):
 
     def _finish(self, context):
         job = self.job
-        if job.error == "cancelled":
+        if job.cancel_requested:        # Esc (or Blender's cancel): even a run that has just ended is dropped
             self.report({"WARNING"}, "Planning cancelled; the scene is unchanged")
             return {"CANCELLED"}
         if job.error:
@@ -116,7 +88,7 @@ class SCANPLANNER_OT_plan(bpy.types.Operator):
         return self._finish(context)
 
     def invoke(self, context, event):
-        if bpy.app.background:
+        if not self._is_modal(context):
             return self.execute(context)
         if not self._start(context):
             return {"CANCELLED"}
@@ -134,8 +106,7 @@ class SCANPLANNER_OT_plan(bpy.types.Operator):
             job.cancel_requested = True
         if event.type != "TIMER" and not job.cancel_requested:
             return {"PASS_THROUGH"}
-        wm = context.window_manager
-        wm.progress_update(job.progress)
+        context.window_manager.progress_update(job.progress)
         context.workspace.status_text_set(f"Scan Planner: {job.text} ({100 * job.progress:.0f}%), Esc to cancel")
         if self.thread.is_alive():
             return {"RUNNING_MODAL"}
@@ -149,13 +120,17 @@ class SCANPLANNER_OT_plan(bpy.types.Operator):
         self._end_modal(context)
 
     def _end_modal(self, context):
+        if self.timer is None:          # ended already
+            return
         wm = context.window_manager
         wm.event_timer_remove(self.timer)
+        self.timer = None
         wm.progress_end()
-        context.workspace.status_text_set(None)
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
 
 
-class SCANPLANNER_OT_clear(bpy.types.Operator):
+class SCANPLANNER_OT_clear_plan(bpy.types.Operator):
     """Remove the plan (the "Scan Plan" collection's contents); nothing else is touched"""
 
     bl_idname = "scan_planner.clear"
@@ -165,13 +140,10 @@ class SCANPLANNER_OT_clear(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         coll = bpy.data.collections.get(scene.COLLECTION)
-        if coll is None or not coll.objects:
-            cls.poll_message_set("There is no plan to clear")
-            return False
-        return True
+        return check(cls, "There is no plan to clear" if coll is None or not coll.objects else None)
 
     def execute(self, context):
-        scene.clear_plan(context.scene)
+        scene.clear_plan()
         text = bpy.data.texts.get(scene.PLAN_TEXT)
         if text is not None:
             bpy.data.texts.remove(text)
@@ -180,22 +152,3 @@ class SCANPLANNER_OT_clear(bpy.types.Operator):
         settings.summary = ""
         self.report({"INFO"}, "Plan cleared")
         return {"FINISHED"}
-
-
-class SCANPLANNER_OT_reset_sensor(bpy.types.Operator):
-    """Set the sensor to the default preset of the add-on preferences"""
-
-    bl_idname = "scan_planner.reset_sensor"
-    bl_label = "Reset Sensor"
-    bl_options = {"REGISTER", "UNDO"}
-
-    def execute(self, context):
-        from ..addon.properties import ADDON_PACKAGE
-        addon = context.preferences.addons.get(ADDON_PACKAGE)
-        name = addon.preferences.default_preset if addon else "desktop-triangulation"
-        context.scene.scan_planner.preset = name
-        self.report({"INFO"}, f"Sensor set to {name}")
-        return {"FINISHED"}
-
-
-classes = (SCANPLANNER_OT_plan, SCANPLANNER_OT_clear, SCANPLANNER_OT_reset_sensor)

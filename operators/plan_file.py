@@ -8,6 +8,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..addon import planning, scene
 from ..core.errors import PlanInputError
 from ..core.plan import dumps, load_document, validate_document, write_atomic
+from .poll import check
 
 
 def current_document():
@@ -30,10 +31,7 @@ class SCANPLANNER_OT_export_plan(bpy.types.Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context):
-        if current_document() is None:
-            cls.poll_message_set("There is no plan to export: plan first")
-            return False
-        return True
+        return check(cls, "There is no plan to export: plan first" if current_document() is None else None)
 
     def execute(self, context):
         doc = current_document()
@@ -67,6 +65,3 @@ class SCANPLANNER_OT_import_plan(bpy.types.Operator, ImportHelper):
         planning.record(doc, context.scene)
         self.report({"INFO"}, f"Imported {len(doc['views'])} views from {self.filepath}")
         return {"FINISHED"}
-
-
-classes = (SCANPLANNER_OT_export_plan, SCANPLANNER_OT_import_plan)

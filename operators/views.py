@@ -3,6 +3,7 @@
 import bpy
 
 from ..addon import scene
+from .poll import check
 
 
 class SCANPLANNER_OT_select_view(bpy.types.Operator):
@@ -16,10 +17,7 @@ class SCANPLANNER_OT_select_view(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not scene.plan_views():
-            cls.poll_message_set("There is no plan: plan first")
-            return False
-        return True
+        return check(cls, None if scene.plan_views() else "There is no plan: plan first")
 
     def execute(self, context):
         views = scene.plan_views()
@@ -31,23 +29,25 @@ class SCANPLANNER_OT_select_view(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SCANPLANNER_OT_look_through(bpy.types.Operator):
+def view_problem(ob):
+    """Why `ob` cannot be looked through, or None."""
+    if ob is None or not ob.get(scene.OWNED) or "scan_view_id" not in ob:
+        return "Select a planned view first"
+    if ob.type != "CAMERA":
+        return "A terrestrial scanner marker has no camera to look through"
+    return None
+
+
+class SCANPLANNER_OT_look_through_view(bpy.types.Operator):
     """Look through the selected planned scanner in the 3D viewport"""
 
     bl_idname = "scan_planner.look_through"
     bl_label = "Look Through View"
-    bl_options = {"REGISTER"}
+    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        ob = context.active_object
-        if ob is None or not ob.get(scene.OWNED) or "scan_view_id" not in ob:
-            cls.poll_message_set("Select a planned view first")
-            return False
-        if ob.type != "CAMERA":
-            cls.poll_message_set("A terrestrial scanner marker has no camera to look through")
-            return False
-        return True
+        return check(cls, view_problem(context.active_object))
 
     def execute(self, context):
         ob = context.active_object
@@ -57,6 +57,3 @@ class SCANPLANNER_OT_look_through(bpy.types.Operator):
             space.region_3d.view_perspective = "CAMERA"
         self.report({"INFO"}, f"Looking through {ob.name}")
         return {"FINISHED"}
-
-
-classes = (SCANPLANNER_OT_select_view, SCANPLANNER_OT_look_through)

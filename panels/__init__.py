@@ -5,15 +5,14 @@ import bpy
 from . import overlay, sidebar
 
 classes = sidebar.classes
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 
 def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
+    _register_classes()
     overlay.register()
 
 
 def unregister():
     overlay.unregister()
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+    _unregister_classes()

@@ -14,30 +14,41 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 CLI = os.path.join(ROOT, "addon", "cli.py")
 
 
-def _extension():
+def launcher():
+    """addon/cli.py as a module (its `load_package` loads the extension without touching sys.path)."""
     spec = importlib.util.spec_from_file_location("_scan_planner_launcher", CLI)
-    launcher = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(launcher)
-    return launcher.load_package("_scan_planner_tests")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture(scope="session")
 def ext():
     """The extension package with its sub-modules imported."""
-    pkg = _extension()
+    pkg = launcher().load_package("_scan_planner_tests")
     for sub in ("addon.commands", "addon.scene", "addon.target", "addon.raycast_bvh", "core.plan"):
         importlib.import_module(f"{pkg.__name__}.{sub}")
     return pkg
+
+
+@pytest.fixture(scope="module")
+def registered(ext):
+    """The extension registered as Blender enables it (its root register()), for one test module."""
+    ext.register()
+    yield ext
+    ext.unregister()
 
 
 def module(ext, name):
     return importlib.import_module(f"{ext.__name__}.{name}")
 
 
-def run_cli(*args, timeout=300):
-    """Run addon/cli.py with this interpreter (the bpy wheel), as a user would."""
-    return subprocess.run([sys.executable, CLI, *map(str, args)], capture_output=True, text=True,
+def run_cli(*args, status=0, timeout=300):
+    """Run addon/cli.py with this interpreter (the bpy wheel), as a user would; asserts its exit status."""
+    proc = subprocess.run([sys.executable, CLI, *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
+    assert proc.returncode == status, f"exit status {proc.returncode}, expected {status}:\n{proc.stderr[-3000:]}"
+    return proc
 
 
 def write_obj(path, vertices, faces):

@@ -67,8 +67,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(files, tmp_path, arg
     argv = ["plan", *(a.format(d=files) for a in args)]
     for option, path in outputs.items():
         argv += [option, path]
-    proc = run_cli(*argv)
-    assert proc.returncode == 2, proc.stderr
+    proc = run_cli(*argv, status=2)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("scan-planner: error: ")
@@ -80,12 +79,11 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(files, tmp_path, arg
 @pytest.mark.parametrize("option", ["--out", "--blend", "--render", "--dump-matrix"])
 def test_unwritable_output_is_refused_before_work(tmp_path, option):
     target = tmp_path / "no" / "such" / "folder" / "file"
-    proc = run_cli("plan", option, target)
-    assert proc.returncode == 2
+    proc = run_cli("plan", option, target, status=2)
     assert proc.stderr.strip() == f"scan-planner: error: cannot write {option} {target}: folder " \
                                   f"{target.parent} does not exist"
 
 
 def test_output_that_is_a_directory(tmp_path):
-    proc = run_cli("plan", "--out", tmp_path)
-    assert proc.returncode == 2 and "it is a directory" in proc.stderr
+    proc = run_cli("plan", "--out", tmp_path, status=2)
+    assert "it is a directory" in proc.stderr

@@ -1,4 +1,8 @@
-"""The command line end to end, as a user runs it: outputs checked against independent recomputation."""
+"""The command line end to end, as a user runs it: outputs checked against independent recomputation.
+
+Every run's exit status is checked: `run_cli` asserts it (0 unless `status=` says otherwise); the two runs
+started here without it (interrupted, and argv as Blender passes it) check theirs.
+"""
 
 import json
 import math
@@ -19,7 +23,6 @@ def suzanne(tmp_path_factory):
     proc = run_cli("plan", "--scale", "0.1", "--samples", "800", "--candidates", "400", "--seed", "3",
                    "--out", out / "plan.json", "--blend", out / "plan.blend", "--render", out / "plan.png",
                    "--dump-matrix", out / "m.npz", "--quiet")
-    assert proc.returncode == 0, proc.stderr
     return out, proc, json.loads((out / "plan.json").read_text()), np.load(out / "m.npz")
 
 
@@ -91,14 +94,13 @@ def test_dumped_matrix_matches_the_contract_definitions(suzanne):
 
 def test_same_seed_same_plan(tmp_path, suzanne):
     _, _, doc, _ = suzanne
-    proc = run_cli("plan", "--scale", "0.1", "--samples", "800", "--candidates", "400", "--seed", "3",
-                   "--out", tmp_path / "again.json", "--quiet")
-    assert proc.returncode == 0, proc.stderr
+    run_cli("plan", "--scale", "0.1", "--samples", "800", "--candidates", "400", "--seed", "3",
+            "--out", tmp_path / "again.json", "--quiet")
     again = json.loads((tmp_path / "again.json").read_text())
     for key in ("views", "registration", "coverage", "sampling", "candidates"):
         assert again[key] == doc[key]
     run_cli("plan", "--scale", "0.1", "--samples", "800", "--candidates", "400", "--seed", "4",
-                    "--out", tmp_path / "other.json", "--quiet")
+            "--out", tmp_path / "other.json", "--quiet")
     assert json.loads((tmp_path / "other.json").read_text())["views"] != doc["views"]
 
 
@@ -118,9 +120,8 @@ def torus_files(tmp_path_factory):
 ])
 def test_plan_a_file_with_each_sensor(torus_files, tmp_path, fmt, args):
     out = tmp_path / "plan.json"
-    proc = run_cli("plan", torus_files / f"torus.{fmt}", "--samples", "600", "--candidates", "300", *args,
-                   "--out", out, "--quiet")
-    assert proc.returncode == 0, proc.stderr
+    run_cli("plan", torus_files / f"torus.{fmt}", "--samples", "600", "--candidates", "300", *args,
+            "--out", out, "--quiet")
     doc = json.loads(out.read_text())
     assert doc["target"]["name"] == "torus" and doc["target"]["faces"] == 48 * 24 * 2
     assert doc["target"]["area"] == pytest.approx(4 * math.pi ** 2 * 0.06 * 0.025, rel=0.01)
@@ -135,7 +136,6 @@ def test_plan_a_file_with_each_sensor(torus_files, tmp_path, fmt, args):
 
 def test_presets_lists_every_preset():
     proc = run_cli("presets")
-    assert proc.returncode == 0
     for name in ("desktop-triangulation", "robot-line-scanner", "phase-shift-tls", "dslr-24mp"):
         assert name + ":" in proc.stdout
     assert "vertical_fov=[0.0, 30.0]" in proc.stdout
@@ -167,7 +167,6 @@ def test_optimal_solvers_report_their_gap(tmp_path, solver):
     out = tmp_path / "plan.json"
     proc = run_cli("plan", "--scale", "0.1", "--samples", "500", "--candidates", "200", "--solver", solver,
                    "--registration-threshold", "0", "--time-limit", "30", "--out", out, "--quiet")
-    assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     s = doc["solver"]
     assert s["method"] == solver and s["lower_bound"] is not None and s["seconds"] > 0
@@ -178,15 +177,14 @@ def test_optimal_solvers_report_their_gap(tmp_path, solver):
         assert f"{len(doc['views'])} views, at most {s['cost'] - s['lower_bound']:g} more than the optimum" \
             in proc.stdout
     run_cli("plan", "--scale", "0.1", "--samples", "500", "--candidates", "200", "--solver", "greedy",
-                     "--out", tmp_path / "g.json", "--quiet")
+            "--out", tmp_path / "g.json", "--quiet")
     assert len(doc["views"]) <= len(json.loads((tmp_path / "g.json").read_text())["views"])
 
 
 def test_distance_costs_are_recorded(tmp_path):
     out = tmp_path / "plan.json"
-    proc = run_cli("plan", "--scale", "0.1", "--samples", "400", "--candidates", "150", "--view-cost", "distance",
-                   "--home", "0", "0", "1", "--cost-per-metre", "2", "--out", out, "--quiet")
-    assert proc.returncode == 0, proc.stderr
+    run_cli("plan", "--scale", "0.1", "--samples", "400", "--candidates", "150", "--view-cost", "distance",
+            "--home", "0", "0", "1", "--cost-per-metre", "2", "--out", out, "--quiet")
     doc = json.loads(out.read_text())
     vc = doc["solver"]["view_cost"]
     assert vc == {"mode": "distance", "cost_per_metre": 2.0, "home": [0.0, 0.0, 1.0]}
@@ -198,8 +196,7 @@ def test_distance_costs_are_recorded(tmp_path):
 def test_a_target_out_of_the_sensors_range_plans_nothing_and_says_why(tmp_path):
     out = tmp_path / "plan.json"
     proc = run_cli("plan", "--scale", "10", "--samples", "300", "--candidates", "100", "--out", out,
-                   "--blend", tmp_path / "p.blend", "--quiet")
-    assert proc.returncode == 0, proc.stderr        # uncoverable area is reported, not an error
+                   "--blend", tmp_path / "p.blend", "--quiet")      # exit 0: uncoverable area is not an error
     doc = json.loads(out.read_text())
     assert doc["views"] == [] and doc["coverage"]["points_coverable"] == 0
     assert not doc["registration"]["connected"]

@@ -1,18 +1,14 @@
-"""The sidebar's operators headless, as a script drives them: plan, clear, export, import, views, refusals."""
+"""The sidebar's operators headless, as a script drives them: plan, clear, export, import, views, refusals;
+and the modal Plan as the sidebar's button runs it: invoke, timer steps, Esc, Blender's cancel."""
 
 import json
+import time
+import types
 
 import bpy
 import pytest
 
 from conftest import module
-
-
-@pytest.fixture(scope="module")
-def registered(ext):
-    ext.register()
-    yield ext
-    ext.unregister()
 
 
 @pytest.fixture
@@ -133,12 +129,12 @@ def test_cancelled_planning_leaves_the_scene_unchanged(registered, suzanne):
     import threading
     import time
     planning = module(registered, "addon.planning")
-    plan_ops = module(registered, "operators.plan")
+    job_mod = module(registered, "addon.job")
     before = snapshot()
     settings = bpy.context.scene.scan_planner
     settings.samples, settings.candidates = 6000, 3000        # long enough to be cancelled mid-way
     mesh, caster = planning.prepare([suzanne], "Suzanne", "", "bvh")
-    job = plan_ops.PlanJob(mesh, settings.to_plan_settings(), caster, bpy.app.version_string)
+    job = job_mod.PlanJob(mesh, settings.to_plan_settings(), caster, bpy.app.version_string)
     worker = threading.Thread(target=job.run)
     worker.start()
     while job.progress < 0.15 and worker.is_alive():
@@ -164,6 +160,9 @@ def test_presets_fill_parameters_and_edits_mark_custom(registered, suzanne):
     assert s.preset == "dslr-24mp" and math.degrees(s.fov_h) == pytest.approx(54.4)
     assert bpy.ops.scan_planner.reset_sensor() == {"FINISHED"}     # the preferences' default preset
     assert s.preset == "desktop-triangulation" and s.range_max == pytest.approx(0.35)
+    assert not bpy.ops.scan_planner.reset_sensor.poll()               # nothing left to reset: disabled, saying why
+    with pytest.raises(RuntimeError, match="The sensor is already the default preset 'desktop-triangulation'"):
+        bpy.ops.scan_planner.reset_sensor()
 
 
 def test_select_view_and_look_through(suzanne):
@@ -195,3 +194,136 @@ def test_tls_plan_from_the_sidebar_settings(suzanne):
     assert marker.type == "MESH" and marker["scan_view_id"] == 0
     assert abs(marker.matrix_world.translation.z - 1.5) < 1e-6
     assert s.area_covered > 0.95
+
+
+# The modal Plan. What the bpy module (5.0.1 wheel) can and cannot do, checked here:
+# - it runs in background mode (bpy.app.background), where Plan runs blocking, as under `blender --background`;
+# - its window has no event state, so Blender runs bpy.ops.scan_planner.plan('INVOKE_DEFAULT') as execute;
+# - it has no event loop: timers from event_timer_add never fire (nor bpy.app.timers), Window.event_simulate
+#   needs --enable-event-simulate (bpy.app.use_event_simulate can only be turned off), and Python cannot
+#   create a bpy.types.Event.
+# So the real operator is registered again, as scan_planner.plan, with the two differences of Blender's UI
+# (not background mode, and a window event state so that INVOKE_DEFAULT reaches invoke); Blender invokes it
+# on the real window: the real worker thread, 0.1 s timer, progress and modal handler, after which Blender
+# holds the operator in window.modal_operators. The test then calls that instance's modal() with the events
+# Blender would send it: a stand-in carrying the event's type, the only thing modal() reads.
+
+def event(kind):
+    return types.SimpleNamespace(type=kind, value="PRESS")
+
+
+@pytest.fixture
+def plan_in_ui(registered):
+    """scan_planner.plan as Blender's UI runs it, for one test; then the add-on's own operator again."""
+    base = module(registered, "operators.plan").SCANPLANNER_OT_plan_scan
+
+    class SCANPLANNER_OT_plan_scan_in_ui(base):
+        def _is_modal(self, context):
+            return context.window is not None       # as in Blender's UI; the wheel is in background mode
+
+        def execute(self, context):
+            return self.invoke(context, None)        # the wheel runs INVOKE_DEFAULT as execute (no event state)
+
+    def swap(old, new):
+        bpy.utils.unregister_class(old)
+        bpy.utils.register_class(new)
+
+    def use_ui():
+        swap(base, SCANPLANNER_OT_plan_scan_in_ui)
+
+    yield types.SimpleNamespace(base=base, use_ui=use_ui)
+    bpy.ops.wm.read_factory_settings(use_empty=True)   # Blender ends what is still modal (calls its cancel)
+    if SCANPLANNER_OT_plan_scan_in_ui.is_registered:
+        swap(SCANPLANNER_OT_plan_scan_in_ui, base)
+
+
+def invoke_modal():
+    """Invoke the Plan operator as the sidebar's button does; returns the running operator Blender holds."""
+    assert bpy.ops.scan_planner.plan("INVOKE_DEFAULT") == {"RUNNING_MODAL"}
+    op = bpy.context.window.modal_operators[-1]
+    assert op.bl_idname == "SCAN_PLANNER_OT_plan"
+    assert isinstance(op.timer, bpy.types.Timer) and op.timer.time_step == pytest.approx(0.1)
+    return op
+
+
+def timer_steps(op, until=None, timeout=300):
+    """Send TIMER events every 0.1 s until modal() ends (or `until(op)`); returns its result, job progress seen."""
+    seen, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        time.sleep(0.1)
+        result = op.modal(bpy.context, event("TIMER"))
+        seen.append(op.job.progress)
+        if result != {"RUNNING_MODAL"} or (until is not None and until(op)):
+            return result, seen
+    raise AssertionError(f"the modal Plan still runs after {timeout} s")
+
+
+def test_invoked_in_background_mode_plan_runs_blocking(suzanne):
+    assert bpy.app.background
+    assert bpy.ops.scan_planner.plan("INVOKE_DEFAULT") == {"FINISHED"}
+    assert len(bpy.context.window.modal_operators) == 0
+    assert len(bpy.context.scene.scan_planner.views) > 3
+
+
+def test_modal_plan_steps_on_timer_events_until_finished(plan_in_ui, suzanne):
+    s = bpy.context.scene.scan_planner
+    s.samples, s.candidates = 2000, 1000
+    before = snapshot()
+    plan_in_ui.use_ui()
+    op = invoke_modal()
+    assert plan_in_ui.base._is_modal(op, bpy.context) is False    # the add-on's own: blocking in background
+    assert op.thread.ident is not None and op.thread.daemon
+    assert op.modal(bpy.context, event("MOUSEMOVE")) == {"PASS_THROUGH"}     # the UI keeps working meanwhile
+    assert snapshot() == before                                   # nothing is built while the worker runs
+    result, seen = timer_steps(op)
+    assert result == {"FINISHED"}
+    assert len(seen) >= 3 and seen == sorted(seen) and seen[0] < seen[-1]
+    assert op.timer is None and not op.thread.is_alive()
+    views = [ob.name for ob in bpy.data.collections["Scan Plan"].objects if ob.name.startswith("Scan_")]
+    assert len(views) == len(s.views) > 3 and s.summary.startswith(f"{len(s.views)} views")
+    assert "scan_coverage" in suzanne.data.color_attributes
+
+
+def test_esc_cancels_the_modal_plan_and_leaves_the_scene_as_it_was(plan_in_ui, suzanne):
+    assert bpy.ops.scan_planner.plan() == {"FINISHED"}                # an earlier plan, which must survive
+    s = bpy.context.scene.scan_planner
+    before, views_before = snapshot(), [(v.name, v.coverage_after) for v in s.views]
+    s.samples, s.candidates = 6000, 3000                              # long enough to be cancelled mid-way
+    plan_in_ui.use_ui()
+    op = invoke_modal()
+    result, _ = timer_steps(op, until=lambda op: op.job.progress > 0.05)
+    assert result == {"RUNNING_MODAL"}
+    pressed = time.monotonic()
+    result = op.modal(bpy.context, event("ESC"))
+    if result == {"RUNNING_MODAL"}:                                   # the worker stops at its next check
+        result, _ = timer_steps(op)
+    assert result == {"CANCELLED"}
+    assert time.monotonic() - pressed < 10
+    assert op.job.error == "cancelled" and op.job.result is None     # stopped by the request, not finished
+    assert op.timer is None and not op.thread.is_alive()
+    assert snapshot() == before
+    assert [(v.name, v.coverage_after) for v in s.views] == views_before
+
+
+def test_esc_just_after_the_worker_finished_still_cancels(plan_in_ui, suzanne):
+    """Esc pressed between the worker's end and the next timer step: the finished plan is dropped."""
+    before = snapshot()
+    plan_in_ui.use_ui()
+    op = invoke_modal()
+    op.thread.join(timeout=300)
+    assert op.job.result is not None and op.job.error is None
+    assert op.modal(bpy.context, event("ESC")) == {"CANCELLED"}
+    assert snapshot() == before and len(bpy.context.scene.scan_planner.views) == 0
+
+
+def test_blender_ending_the_modal_plan_stops_its_worker(plan_in_ui, suzanne):
+    s = bpy.context.scene.scan_planner
+    s.samples, s.candidates = 6000, 3000
+    plan_in_ui.use_ui()
+    op = invoke_modal()
+    assert timer_steps(op, until=lambda op: op.job.progress > 0.02)[0] == {"RUNNING_MODAL"}
+    job, thread = op.job, op.thread
+    bpy.ops.wm.read_factory_settings(use_empty=True)                 # the file closes: Blender calls cancel()
+    assert job.cancel_requested and not thread.is_alive()
+    assert len(bpy.context.window.modal_operators) == 0
+    assert "Scan Plan" not in bpy.data.collections

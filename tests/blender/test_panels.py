@@ -35,13 +35,6 @@ class RecordingLayout:
         self.log.append(("template_list", list_type, data, prop, active_data, active_prop))
 
 
-@pytest.fixture(scope="module")
-def registered(ext):
-    ext.register()
-    yield ext
-    ext.unregister()
-
-
 def panel_classes(ext):
     import importlib
     return importlib.import_module(f"{ext.__name__}.panels.sidebar").classes
