@@ -252,10 +252,14 @@ class RegistrationGraph:
         if self._packed is None:
             m = self.matrix
             words = (m.n_rows + 63) // 64
-            packed = np.zeros((m.n_cols, words * 8), dtype=np.uint8)
-            byte = m.indices // 8
-            np.bitwise_or.at(packed, (m.col_of_entry, byte), (1 << (m.indices % 8)).astype(np.uint8))
-            self._packed = packed.view(np.uint64)
+            packed = np.zeros(m.n_cols * words * 8, dtype=np.uint8)
+            # Entries are sorted by row within a column, so the entries of one byte are a run.
+            key = m.col_of_entry.astype(np.int64) * (words * 8) + m.indices // 8
+            bits = (1 << (m.indices % 8)).astype(np.uint8)
+            if len(key):
+                start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+                packed[key[start]] = np.bitwise_or.reduceat(bits, start)
+            self._packed = packed.reshape(m.n_cols, words * 8).view(np.uint64)
         return self._packed
 
     def neighbours_of(self, j: int) -> np.ndarray:
@@ -300,31 +304,41 @@ class RegistrationGraph:
         label = np.full(v, -1, dtype=np.int64)
         # Candidates measuring fewer than `need` rows register with nobody.
         isolated = counts < self.need
-        open_views = np.bincount(m.indices[~isolated[m.col_of_entry]], minlength=m.n_rows)   # (s,)
+        # open_views[i]: unlabelled candidates (that can register at all) measuring row i; built when first
+        # needed and no longer kept once every such candidate is labelled (nothing is left to reach).
+        state = {"open": None, "left": int(np.count_nonzero(~isolated))}
         label_count = 0
         done = 0
 
         def mark(nodes, current):
             label[nodes] = current
-            rows = gather_runs(m.indptr, m.indices, nodes[~isolated[nodes]])[0]
-            open_views[:] -= np.bincount(rows, minlength=m.n_rows)
+            live = nodes[~isolated[nodes]]
+            state["left"] -= len(live)
+            if state["open"] is not None and state["left"] > 0:
+                state["open"] -= np.bincount(gather_runs(m.indptr, m.indices, live)[0], minlength=m.n_rows)
 
         def open_rows(k):
-            return int(np.count_nonzero(open_views[m.column(k)]))
+            if state["open"] is None:
+                waiting = np.flatnonzero((label < 0) & ~isolated)
+                state["open"] = np.bincount(gather_runs(m.indptr, m.indices, waiting)[0], minlength=m.n_rows)
+            return int(np.count_nonzero(state["open"][m.column(k)]))
 
         for seed in range(v):
             if label[seed] >= 0:
                 continue
             mark(np.array([seed]), label_count)
             heap = [] if isolated[seed] else [(-int(counts[seed]), seed)]
-            while heap:
+            first = True                            # the seed is expanded without a score
+            while heap and state["left"] > 0:
                 _, k = heapq.heappop(heap)
-                score = open_rows(k)
-                if score < self.need:
-                    continue                        # no unlabelled candidate can register with k
-                if heap and score < -heap[0][0]:
-                    heapq.heappush(heap, (-score, k))
-                    continue
+                if not first:
+                    score = open_rows(k)
+                    if score < self.need:
+                        continue                    # no unlabelled candidate can register with k
+                    if heap and score < -heap[0][0]:
+                        heapq.heappush(heap, (-score, k))
+                        continue
+                first = False
                 self.stats["expansions"] += 1
                 if self.should_cancel is not None and self.should_cancel():
                     raise PlanCancelled("covering cancelled")
