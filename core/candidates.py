@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
 from .mesh import TargetMesh
-from .sampling import farthest_point_indices, sample_surface
+from .sampling import NeighbourCells, farthest_point_indices, sample_surface
 from .sensors import Sensor
 
 METHODS = ("normal-offset", "view-sphere", "tripod-grid")
@@ -61,23 +61,37 @@ def up_vectors(direction):
     return up / np.linalg.norm(up, axis=1)[:, None]
 
 
-def footprint_normals(points, normals, weights, radius, chunk: int = 1_000_000, should_cancel=None, progress=None):
+def footprint_normals(points, normals, weights, radius, chunk: int = 1_000_000, should_cancel=None,
+                      progress=None):
     """(n, 3) unit area-weighted mean normal of the samples within `radius` of each sample.
 
     The normal at the scale of the sensor's footprint: on a sharp edge it leans
     between the two faces, so views there see both and can register across it.
+    Only the pairs in neighbouring cells of side `radius` are measured; when
+    the footprint is so wide that they are most pairs anyway, dense blocks of
+    `chunk` distances are faster.
     """
-    out = np.empty_like(normals)
-    step = max(1, chunk // max(len(points), 1))
-    r2 = radius * radius
-    for s in range(0, len(points), step):
-        if should_cancel is not None and should_cancel():
-            raise PlanCancelled("candidates cancelled")
-        if progress is not None:
-            progress(s / len(points), "footprint normals")
-        d = points[s:s + step, None, :] - points[None]
-        near = np.einsum("ijk,ijk->ij", d, d) <= r2
-        out[s:s + step] = (near * weights[None]) @ normals
+    n = len(points)
+    cells = NeighbourCells(points, radius)
+    out = np.zeros_like(normals)
+    if cells.candidate_pairs() > n * n // 8:
+        step = max(1, chunk // max(n, 1))
+        for s in range(0, n, step):
+            if should_cancel is not None and should_cancel():
+                raise PlanCancelled("candidates cancelled")
+            if progress is not None:
+                progress(s / n, "footprint normals")
+            d = points[s:s + step, None, :] - points[None]
+            near = np.einsum("ijk,ijk->ij", d, d) <= radius * radius
+            out[s:s + step] = (near * weights[None]) @ normals
+    else:
+        for i, j in cells.pairs():
+            if should_cancel is not None and should_cancel():
+                raise PlanCancelled("candidates cancelled")
+            for axis in range(3):
+                out[:, axis] += np.bincount(i, weights=weights[j] * normals[j, axis], minlength=n)
+            if progress is not None and len(i):
+                progress((int(i[-1]) + 1) / n, "footprint normals")
     length = np.linalg.norm(out, axis=1)
     flat = length < 1e-9 * max(float(weights.max()), 1e-300)      # opposite sides cancel: keep the own normal
     out[flat] = normals[flat]

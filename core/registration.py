@@ -274,13 +274,6 @@ class RegistrationGraph:
             self._neighbours[j] = found
         return found
 
-    def adjacent_to(self, columns) -> np.ndarray:
-        """(v,) bool: the candidates that register with any of `columns`."""
-        out = np.zeros(self.n_nodes, dtype=bool)
-        for j in columns:
-            out[self.neighbours_of(j)] = True
-        return out
-
     # -- the whole graph ---------------------------------------------------------------------------------
     @cached_property
     def labels(self) -> np.ndarray:

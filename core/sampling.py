@@ -137,6 +137,59 @@ def farthest_point_indices(points, count: int, start: int, cell: float | None = 
     return indices, owner
 
 
+class NeighbourCells:
+    """Points bucketed in cubic cells of side `radius`, with a guard layer so neighbour keys never alias.
+
+    Attributes
+    ----------
+    key : (n,) int64 cell of each point
+    keys, start, count : (c,) the occupied cells, ascending, and each one's run in `order` (n,)
+    offsets : (27,) int64 key offsets of a cell's neighbours (itself included)
+    """
+
+    def __init__(self, points, radius: float):
+        self.points = np.asarray(points, dtype=np.float64)
+        self.radius = max(float(radius), 1e-300)
+        cells = np.floor((self.points - self.points.min(axis=0)) / self.radius).astype(np.int64) + 1
+        dims = cells.max(axis=0) + 2
+        self.key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+        self.order = np.argsort(self.key, kind="stable")
+        self.keys, self.start, self.count = np.unique(self.key[self.order], return_index=True, return_counts=True)
+        r = np.arange(-1, 2)
+        gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
+        self.offsets = (gx.ravel() * dims[1] + gy.ravel()) * dims[2] + gz.ravel()
+
+    def _runs(self, want):
+        pos = np.minimum(np.searchsorted(self.keys, want), len(self.keys) - 1)
+        hit = self.keys[pos] == want
+        return hit, pos
+
+    def candidate_pairs(self) -> int:
+        """How many (point, point) pairs the 27-cell neighbourhoods hold: the work of `pairs`."""
+        want = (self.keys[:, None] + self.offsets[None, :]).ravel()
+        hit, pos = self._runs(want)
+        near = np.where(hit, self.count[pos], 0).reshape(len(self.keys), -1).sum(axis=1)
+        return int((self.count * near).sum())
+
+    def pairs(self, chunk: int = 4096):
+        """Every pair closer than `radius`, in blocks: yields (i (k,), j (k,)) int64, i == j included."""
+        r2 = self.radius ** 2
+        n = len(self.points)
+        for s in range(0, n, chunk):
+            mine = np.arange(s, min(s + chunk, n))
+            want = (self.key[mine][:, None] + self.offsets[None, :]).ravel()
+            owner = np.repeat(mine, len(self.offsets))
+            hit, pos = self._runs(want)
+            owner, pos = owner[hit], pos[hit]
+            start, count = self.start[pos], self.count[pos]
+            shift = np.repeat(start - (np.cumsum(count) - count), count)
+            j = self.order[np.arange(len(shift)) + shift]
+            i = np.repeat(owner, count)
+            d = self.points[i] - self.points[j]
+            near = np.einsum("ij,ij->i", d, d) <= r2
+            yield i[near], j[near]
+
+
 class _Grid:
     """Dense points bucketed in cubic cells, to list those near a point."""
 
