@@ -181,6 +181,39 @@ def overlapping_pairs(matrix: SparseBoolMatrix, need: int, limit: int | None = N
     return pairs, c[sort], stats
 
 
+class UnreachedRows:
+    """For each row, how many candidates not yet reached measure it: who can still register with one.
+
+    A reached candidate k can register with an unreached j only if at least
+    `need` of k's rows are measured by some unreached candidate, since j must
+    share that many with k. Kept current as candidates are reached, O(nnz) in
+    all; once every candidate that can register at all is reached, no longer.
+    """
+
+    def __init__(self, graph: "RegistrationGraph", reached):
+        m = graph.matrix
+        self.matrix, self.need = m, graph.need
+        self.able = m.column_counts() >= graph.need          # fewer rows than `need`: registers with nobody
+        waiting = np.flatnonzero(~np.asarray(reached, dtype=bool) & self.able)
+        self.left = len(waiting)
+        self.count = np.bincount(gather_runs(m.indptr, m.indices, waiting)[0], minlength=m.n_rows)
+
+    def reach(self, nodes):
+        """Mark `nodes` (unreached until now) as reached."""
+        live = nodes[self.able[nodes]]
+        self.left -= len(live)
+        if self.left > 0 and len(live):
+            m = self.matrix
+            self.count -= np.bincount(gather_runs(m.indptr, m.indices, live)[0], minlength=m.n_rows)
+
+    def open_rows(self, k: int) -> int:
+        """How many of k's rows some unreached candidate measures (0 once none is left)."""
+        return int(np.count_nonzero(self.count[self.matrix.column(k)])) if self.left > 0 else 0
+
+    def may_reach(self, k: int) -> bool:
+        return self.open_rows(k) >= self.need
+
+
 def _distinct(values, size: int) -> np.ndarray:
     """The distinct values (ints in [0, size)) of `values`, ascending, without sorting them."""
     mark = np.zeros(size, dtype=bool)
@@ -297,24 +330,19 @@ class RegistrationGraph:
         label = np.full(v, -1, dtype=np.int64)
         # Candidates measuring fewer than `need` rows register with nobody.
         isolated = counts < self.need
-        # open_views[i]: unlabelled candidates (that can register at all) measuring row i; built when first
-        # needed and no longer kept once every such candidate is labelled (nothing is left to reach).
-        state = {"open": None, "left": int(np.count_nonzero(~isolated))}
+        state = {"rows": None}          # UnreachedRows, made when first needed (a room needs none)
         label_count = 0
         done = 0
 
         def mark(nodes, current):
             label[nodes] = current
-            live = nodes[~isolated[nodes]]
-            state["left"] -= len(live)
-            if state["open"] is not None and state["left"] > 0:
-                state["open"] -= np.bincount(gather_runs(m.indptr, m.indices, live)[0], minlength=m.n_rows)
+            if state["rows"] is not None:
+                state["rows"].reach(nodes)
 
-        def open_rows(k):
-            if state["open"] is None:
-                waiting = np.flatnonzero((label < 0) & ~isolated)
-                state["open"] = np.bincount(gather_runs(m.indptr, m.indices, waiting)[0], minlength=m.n_rows)
-            return int(np.count_nonzero(state["open"][m.column(k)]))
+        def unreached():
+            if state["rows"] is None:
+                state["rows"] = UnreachedRows(self, label >= 0)
+            return state["rows"]
 
         for seed in range(v):
             if label[seed] >= 0:
@@ -322,10 +350,10 @@ class RegistrationGraph:
             mark(np.array([seed]), label_count)
             heap = [] if isolated[seed] else [(-int(counts[seed]), seed)]
             first = True                            # the seed is expanded without a score
-            while heap and state["left"] > 0:
+            while heap and (state["rows"] is None or state["rows"].left > 0):
                 _, k = heapq.heappop(heap)
                 if not first:
-                    score = open_rows(k)
+                    score = unreached().open_rows(k)
                     if score < self.need:
                         continue                    # no unlabelled candidate can register with k
                     if heap and score < -heap[0][0]:

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from ..errors import PlanCancelled
-from ..registration import RegistrationGraph, check_threshold
+from ..registration import RegistrationGraph, UnreachedRows, check_threshold
 from ..sparse import SparseBoolMatrix, gather_runs
 from .result import CoverResult, check_target
 
@@ -213,6 +213,9 @@ def _bridge(state: _State, frontier, graph: RegistrationGraph, poll=None):
     if len(start) == 0:
         return None
     seen = state.chosen | frontier
+    # Only a candidate with `need` rows still measured by unseen ones can have an unseen neighbour: the
+    # others are passed over without counting their neighbours (the search's result is the same).
+    unseen = UnreachedRows(graph, seen) if not graph.complete else None
     origin = np.full(len(seen), -1, dtype=np.int64)
     origin[start] = start
     level = start
@@ -221,6 +224,8 @@ def _bridge(state: _State, frontier, graph: RegistrationGraph, poll=None):
         for k in level:   # level order is ascending origin index, so the first found wins ties
             if poll is not None:
                 poll()
+            if unseen is not None and not unseen.may_reach(int(k)):
+                continue
             reach = graph.neighbours_of(int(k))
             reach = reach[~seen[reach]]
             if len(reach) == 0:
@@ -228,6 +233,8 @@ def _bridge(state: _State, frontier, graph: RegistrationGraph, poll=None):
             if (state.gain[reach] > 0).any():
                 return int(origin[k])
             seen[reach] = True
+            if unseen is not None:
+                unseen.reach(reach)
             origin[reach] = origin[k]
             nxt_nodes.append(reach)
         if not nxt_nodes:

@@ -168,3 +168,14 @@ def test_registration_greedy_equals_the_dense_reference(seed):
     threshold = [0.1, 0.2, 0.3, 0.4][seed % 4]
     result = registration_greedy(SparseBoolMatrix.from_dense(dense), weights, 1.0, threshold)
     assert result.selected == reference_registration_greedy(dense, weights, threshold)
+
+
+@pytest.mark.parametrize("seed", [20, 22, 31, 36, 61, 62, 67, 80, 88])
+def test_bridges_equal_the_dense_reference(seed):
+    # Random sets of varied sizes where registration-greedy needs bridge views (found by search).
+    rng = np.random.default_rng(seed)
+    dense = rng.random((60, 40)) < rng.uniform(0.05, 0.3, 40)[None, :]
+    weights = rng.integers(4, 13, 60) / 8
+    result = registration_greedy(SparseBoolMatrix.from_dense(dense), weights, 1.0, 0.25)
+    assert any(result.bridges)
+    assert result.selected == reference_registration_greedy(dense, weights, 0.25)
