@@ -24,8 +24,10 @@ from functools import cached_property
 import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
-from .sparse import SparseBoolMatrix, gather_runs
+from .sparse import SparseBoolMatrix, gather_runs, stable_order
 
+# Labelled candidates whose neighbours are counted together when finding the components.
+EXPANSION_BATCH = 32
 # Entries of one dense float32 block (the products' operands and result): about 32 MB each.
 BLOCK_ENTRIES = 8_000_000
 
@@ -134,35 +136,10 @@ def overlapping_pairs(matrix: SparseBoolMatrix, need: int, limit: int | None = N
         if progress is not None:
             progress(b0 / max(n, 1), f"registration graph {b0}/{n} candidates")
         members = order[b0:b0 + block]
-        rows = _distinct(gather_runs(matrix.indptr, matrix.indices, members)[0], matrix.n_rows)
-        # Entries of those rows, in columns at or after the block in the order.
-        cols, lengths = gather_runs(row_ptr, row_cols, rows)
-        local_row = np.repeat(np.arange(len(rows)), lengths)
-        pos = position[cols]
-        later = pos >= b0
-        local_row, pos = local_row[later], pos[later]
-        others = _distinct(pos, n)                                      # positions of the product's columns
-        slot = np.zeros(n, dtype=np.int64)
-        slot[others] = np.arange(len(others))
-        other_index = slot[pos]
-        mine = pos < b0 + len(members)
-        width = len(others)
-        chunk = max(1, BLOCK_ENTRIES // max(width + len(members), 1))
-        shared = np.zeros((len(members), width), dtype=np.float32)
-        # Entries sorted by row, so a run of rows is a run of entries.
-        row_start = np.searchsorted(local_row, np.arange(0, len(rows) + chunk, chunk))
-        for r, r0 in enumerate(range(0, len(rows), chunk)):
-            lo, hi = row_start[r], row_start[r + 1]
-            nr = min(chunk, len(rows) - r0)
-            dense = np.zeros((nr, width), dtype=np.float32)
-            dense[local_row[lo:hi] - r0, other_index[lo:hi]] = 1.0
-            mine_rows = np.zeros((nr, len(members)), dtype=np.float32)
-            sel = mine[lo:hi]
-            mine_rows[local_row[lo:hi][sel] - r0, pos[lo:hi][sel] - b0] = 1.0
-            shared += mine_rows.T @ dense
-            madds += nr * len(members) * width
+        others, shared, work = block_overlaps(matrix, members, position >= b0)
+        madds += work
         a, c = np.nonzero(shared >= need)
-        k_pos, j_pos = a + b0, others[c]
+        k_pos, j_pos = a + b0, position[others[c]]
         upper = j_pos > k_pos
         out_k.append(order[k_pos[upper]])
         out_j.append(order[j_pos[upper]])
@@ -212,6 +189,57 @@ class UnreachedRows:
 
     def may_reach(self, k: int) -> bool:
         return self.open_rows(k) >= self.need
+
+
+def block_overlaps(matrix: SparseBoolMatrix, members, among):
+    """|S_k ∩ S_j| for each k of `members` (b,) and each column j of the `among` mask (v,) sharing a row.
+
+    One dense float32 product over the rows the members measure, in chunks of
+    rows, so nothing larger than about BLOCK_ENTRIES entries is made. Exact
+    (counts stay far below 2^24).
+
+    Returns
+    -------
+    others : (w,) int64, the columns of `among` that measure any of those rows, ascending
+    shared : (b, w) float32, the overlap counts
+    multiply_adds : int, the products' work
+    """
+    members = np.asarray(members, dtype=np.int64)
+    row_ptr, row_cols = matrix.by_row()
+    own_rows = gather_runs(matrix.indptr, matrix.indices, members)
+    rows = _distinct(own_rows[0], matrix.n_rows)
+    row_slot = np.zeros(matrix.n_rows, dtype=np.int64)
+    row_slot[rows] = np.arange(len(rows))
+    # The members' own entries by row: (local row, member).
+    own_row = row_slot[own_rows[0]]
+    own_member = np.repeat(np.arange(len(members)), own_rows[1])
+    by_row = stable_order(own_row, len(rows))
+    own_row, own_member = own_row[by_row], own_member[by_row]
+    # The entries of those rows in `among` columns; sorted by row, so a run of rows is a run of entries.
+    cols, lengths = gather_runs(row_ptr, row_cols, rows)
+    local_row = np.repeat(np.arange(len(rows)), lengths)
+    keep = among[cols]
+    cols, local_row = cols[keep], local_row[keep]
+    others = _distinct(cols, matrix.n_cols)
+    col_slot = np.zeros(matrix.n_cols, dtype=np.int64)
+    col_slot[others] = np.arange(len(others))
+    other_index = col_slot[cols]
+    width = len(others)
+    shared = np.zeros((len(members), width), dtype=np.float32)
+    chunk = max(1, BLOCK_ENTRIES // max(width + len(members), 1))
+    bounds = np.arange(0, len(rows) + chunk, chunk)
+    row_start = np.searchsorted(local_row, bounds)
+    own_start = np.searchsorted(own_row, bounds)
+    for r, r0 in enumerate(range(0, len(rows), chunk)):
+        lo, hi = row_start[r], row_start[r + 1]
+        nr = min(chunk, len(rows) - r0)
+        dense = np.zeros((nr, width), dtype=np.float32)
+        dense[local_row[lo:hi] - r0, other_index[lo:hi]] = 1.0
+        mine = np.zeros((nr, len(members)), dtype=np.float32)
+        o0, o1 = own_start[r], own_start[r + 1]
+        mine[own_row[o0:o1] - r0, own_member[o0:o1]] = 1.0
+        shared += mine.T @ dense
+    return others, shared, len(rows) * len(members) * width
 
 
 def _distinct(values, size: int) -> np.ndarray:
@@ -349,22 +377,32 @@ class RegistrationGraph:
                 continue
             mark(np.array([seed]), label_count)
             heap = [] if isolated[seed] else [(-int(counts[seed]), seed)]
-            first = True                            # the seed is expanded without a score
+            first = True                            # the seed is expanded without a score, on its own
             while heap and (state["rows"] is None or state["rows"].left > 0):
-                _, k = heapq.heappop(heap)
-                if not first:
-                    score = unreached().open_rows(k)
-                    if score < self.need:
-                        continue                    # no unlabelled candidate can register with k
-                    if heap and score < -heap[0][0]:
-                        heapq.heappush(heap, (-score, k))
-                        continue
-                first = False
-                self.stats["expansions"] += 1
+                batch = []
+                while heap and len(batch) < (1 if first else EXPANSION_BATCH):
+                    _, k = heapq.heappop(heap)
+                    if not first:
+                        score = unreached().open_rows(k)
+                        if score < self.need:
+                            continue                # no unlabelled candidate can register with k
+                        if heap and score < -heap[0][0]:
+                            heapq.heappush(heap, (-score, k))
+                            continue
+                    batch.append(k)
+                if not batch:
+                    break
+                self.stats["expansions"] += len(batch)
                 if self.should_cancel is not None and self.should_cancel():
                     raise PlanCancelled("covering cancelled")
-                fresh = self.neighbours_of(k)
-                fresh = fresh[label[fresh] < 0]
+                if first:
+                    fresh = self.neighbours_of(batch[0])
+                    fresh = fresh[label[fresh] < 0]
+                else:
+                    # Their overlaps with the unlabelled candidates only, in one product.
+                    others, shared, _ = block_overlaps(m, batch, (label < 0) & ~isolated)
+                    fresh = others[(shared >= self.need).any(axis=0)]
+                first = False
                 if len(fresh):
                     mark(fresh, label_count)
                     done += len(fresh)
