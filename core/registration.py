@@ -6,13 +6,20 @@
 edge per registrable pair; the constraint asks that it be connected.
 
 `RegistrationGraph` is that graph over every candidate, built once per run:
-its edges (exact overlap counts), its components, the neighbours of a view and
-the connectivity of a selection. The overlaps are counted by blocked dense
-products restricted to the rows a block of candidates measures and the
-candidates that measure those rows, in an order that keeps blocks local, so
-the cost grows with the measurable pairs rather than with
-Σ over samples of (views that see it)², and no samples x candidates or
-candidates x candidates array is ever built.
+the neighbours of a view (counted on demand, exact), its components, the
+connectivity of a selection and, for the flow model only, the full pair list.
+Costs, with s samples, v candidates and nnz measurable pairs:
+
+- one view's neighbours: min(Σ of the views of its rows, v·s/64 words);
+- components: O(nnz) bookkeeping plus the neighbours of the views expanded,
+  32 at a time in one dense product restricted to the unlabelled views; a
+  view is expanded only while `need` of its rows are still measured by some
+  unlabelled view (in a room: one expansion);
+- the pair list: blocked dense products over the rows a block of views
+  measures, in a breadth-first order that keeps blocks local; stopped as soon
+  as it passes the caller's limit.
+
+No samples x candidates or candidates x candidates array is built.
 """
 
 from __future__ import annotations
