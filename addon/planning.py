@@ -76,4 +76,4 @@ def summary_line(doc):
     gap = solver.get("cost", n) - bound
     if solver.get("view_cost", {}).get("mode", "unit") == "unit":
         return f"{n} views, at most {gap:g} more than the optimum"
-    return f"{n} views, cost {solver['cost']:.4g}, at most {gap:.4g} above the optimum"
+    return f"{n} views, cost {solver.get('cost', n):.4g}, at most {gap:.4g} above the optimum"

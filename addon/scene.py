@@ -2,17 +2,20 @@
 object per view, the "Registration Graph" mesh, and the `scan_coverage` colour
 attribute on the target.
 
-Planning again replaces the contents of "Scan Plan" and nothing else.
+Planning again replaces the contents of "Scan Plan" and nothing else. `build_plan` checks the whole
+document (core.plan.validate_document) before it changes anything, so a refused plan leaves the scene as it
+was, and every index it hands Blender (the graph's edge endpoints) is checked again where it is used.
 """
 
 import math
 
 import bpy
 import numpy as np
-from mathutils import Matrix, Vector
+from mathutils import Matrix
 from mathutils.kdtree import KDTree
 
-from ..core.plan import dumps, view_name
+from ..core.errors import PlanFormatError
+from ..core.plan import dumps, validate_document, view_name
 
 COLLECTION = "Scan Plan"
 GRAPH = "Registration Graph"
@@ -51,12 +54,26 @@ def plan_collection(scene):
 
 
 def view_matrix(position, direction, up):
-    """World matrix of a Blender camera at `position` looking along `direction` with `up`."""
-    a, u = Vector(direction).normalized(), Vector(up).normalized()
-    r = a.cross(u)
+    """World matrix of a Blender camera at `position` looking along `direction` with `up`.
+
+    `up` is made perpendicular to `direction` first (the contract's up is; a hand-edited one may be a little
+    off), so the matrix is a rotation; raises PlanFormatError when the result is not finite (a zero vector, or
+    up parallel to direction: validate_document refuses those first).
+    """
+    with np.errstate(all="ignore"):
+        a = np.asarray(direction, dtype=np.float64)
+        a = a / np.linalg.norm(a)
+        u = np.asarray(up, dtype=np.float64)
+        u = u - np.dot(u, a) * a
+        u = u / np.linalg.norm(u)
+        r = np.cross(a, u)
+    columns = np.column_stack([r, u, -a, np.asarray(position, dtype=np.float64)])
+    if not np.all(np.isfinite(columns)):
+        raise PlanFormatError(f"a view at {list(position)} looking along {list(direction)} with up {list(up)} "
+                              "has no finite orientation")
     m = Matrix.Identity(4)
     for i in range(3):
-        m[i][0], m[i][1], m[i][2], m[i][3] = r[i], u[i], -a[i], position[i]
+        m[i][0], m[i][1], m[i][2], m[i][3] = (float(x) for x in columns[i])
     return m
 
 
@@ -65,7 +82,7 @@ def _camera_data(name, sensor):
     h, v = (math.radians(x) for x in sensor["fov"])
     cam.sensor_fit = "HORIZONTAL"
     cam.sensor_width = 36.0
-    cam.lens = cam.sensor_width / (2.0 * math.tan(h / 2.0))
+    cam.lens = cam.sensor_width / (2.0 * math.tan(h / 2.0))     # Blender keeps it within its own limits
     cam.sensor_height = 2.0 * cam.lens * math.tan(v / 2.0)
     cam.clip_start, cam.clip_end = (float(x) for x in sensor["range"])
     cam.display_size = 0.5 * float(sensor["range"][0])
@@ -103,26 +120,28 @@ def build_plan(doc, targets, sample_points=None, sample_status=None, scene=None)
 
     Parameters
     ----------
-    doc : dict, a validated view-plan document
+    doc : dict, a view-plan document; checked first (PlanFormatError, nothing changed, when it is refused)
     targets : list of mesh objects that were planned against (they get `scan_coverage`)
     sample_points : (s, 3) float or None, world-space samples
     sample_status : (s,) int or None, 0 not coverable, 1 not covered, 2 covered
     scene : bpy.types.Scene or None, the scene "Scan Plan" is linked into (default: the context's)
     """
+    validate_document(doc)
+    matrices = [view_matrix(v["position"], v["direction"], v["up"]) for v in doc["views"]]
+    edges = _graph_edges(doc)
     scene = scene or bpy.context.scene
     clear_plan()
     coll = plan_collection(scene)
     sensor = doc["sensor"]
     diag = float(np.linalg.norm(np.subtract(doc["target"]["bbox_max"], doc["target"]["bbox_min"])))
     views = []
-    for view in doc["views"]:
+    for view, matrix in zip(doc["views"], matrices):
         name = view_name(view["id"])
         if sensor["type"] == "tls":
             ob = bpy.data.objects.new(name, _tls_marker_mesh(name, min(0.05, 0.02 * diag), sensor["vertical_fov"]))
-            ob.matrix_world = view_matrix(view["position"], view["direction"], view["up"])   # local +Y = up
         else:
             ob = bpy.data.objects.new(name, _camera_data(name, sensor))
-            ob.matrix_world = view_matrix(view["position"], view["direction"], view["up"])
+        ob.matrix_world = matrix          # a tls marker's local +Y is up
         ob["scan_view_id"] = int(view["id"])
         ob["new_points"] = int(view["new_points"])
         ob["coverage_after"] = float(view["coverage_after"])
@@ -130,7 +149,7 @@ def build_plan(doc, targets, sample_points=None, sample_status=None, scene=None)
         ob[OWNED] = True
         coll.objects.link(ob)
         views.append(ob)
-    graph = _build_graph(doc, diag)
+    graph = _build_graph(doc, edges, diag)
     coll.objects.link(graph)
     if sample_points is not None and sample_status is not None:
         for ob in targets:
@@ -174,14 +193,27 @@ def set_visibility(show_frustums=True, show_graph=True):
         graph.hide_viewport = not show_graph
 
 
-def _build_graph(doc, diag):
+def _graph_edges(doc):
+    """[(a, b)] of the registration edges, each endpoint checked to be one of the plan's views, and their sigma."""
+    n = len(doc["views"])
+    pairs, sigma = [], []
+    for e, (a, b, s) in enumerate(doc["registration"]["edges"]):
+        if not (type(a) is int and type(b) is int and 0 <= a < b < n):
+            raise PlanFormatError(f"view plan registration.edges[{e}]: [{a!r}, {b!r}] does not join two of the "
+                                  f"{n} views")
+        pairs.append((a, b))
+        sigma.append(s)
+    return pairs, np.array(sigma, dtype=np.float32)
+
+
+def _build_graph(doc, edges, diag):
     positions = [v["position"] for v in doc["views"]]
-    edges = [(int(a), int(b)) for a, b, _ in doc["registration"]["edges"]]
+    pairs, sigma = edges
     me = bpy.data.meshes.new(GRAPH)
-    me.from_pydata(positions, edges, [])
+    me.from_pydata(positions, pairs, [])
     attr = me.attributes.new("sigma", "FLOAT", "EDGE")
     # from_pydata keeps the edge order given, so edge i is registration edge i.
-    attr.data.foreach_set("value", np.array([s for _, _, s in doc["registration"]["edges"]], dtype=np.float32))
+    attr.data.foreach_set("value", sigma)
     me.update()
     ob = bpy.data.objects.new(GRAPH, me)
     ob["registration_threshold"] = float(doc["registration"]["threshold"])

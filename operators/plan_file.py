@@ -6,18 +6,31 @@ import bpy
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..addon import planning, scene
-from ..core.errors import PlanInputError
+from ..core.errors import PlanFormatError, PlanInputError
 from ..core.plan import dumps, load_document, validate_document, write_atomic
 from .poll import check
 
 
 def current_document():
-    """The scene's plan (kept as a text datablock when it was built), or None when there is no plan."""
+    """The scene's plan (kept as a text datablock when it was built), or None when there is no plan.
+
+    Raises PlanFormatError when that text was edited into something that is not JSON.
+    """
     text = bpy.data.texts.get(scene.PLAN_TEXT)
     graph = bpy.data.objects.get(scene.GRAPH)
     if text is None or graph is None or not graph.get(scene.OWNED):
         return None
-    return json.loads(text.as_string())
+    try:
+        return json.loads(text.as_string())
+    except (ValueError, RecursionError):
+        raise PlanFormatError(f"the text '{scene.PLAN_TEXT}' that holds the plan is no longer valid JSON") from None
+
+
+def _export_problem():
+    try:
+        return "There is no plan to export: plan first" if current_document() is None else None
+    except PlanFormatError as exc:
+        return str(exc)
 
 
 class SCANPLANNER_OT_export_plan(bpy.types.Operator, ExportHelper):
@@ -31,12 +44,11 @@ class SCANPLANNER_OT_export_plan(bpy.types.Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context):
-        return check(cls, "There is no plan to export: plan first" if current_document() is None else None)
+        return check(cls, _export_problem())
 
     def execute(self, context):
-        doc = current_document()
         try:
-            write_atomic(self.filepath, dumps(validate_document(doc)))
+            write_atomic(self.filepath, dumps(validate_document(current_document())))
         except (OSError, PlanInputError) as exc:
             self.report({"ERROR"}, f"Could not write {self.filepath}: {exc}")
             return {"CANCELLED"}
@@ -54,14 +66,15 @@ class SCANPLANNER_OT_import_plan(bpy.types.Operator, ImportHelper):
     filter_glob: bpy.props.StringProperty(default="*.json", options={"HIDDEN"})
 
     def execute(self, context):
+        # The file is checked completely before the scene changes; a refusal leaves it as it was.
         try:
             doc = load_document(self.filepath)
+            target = bpy.data.objects.get(doc["target"]["name"])
+            targets = [target] if target is not None and target.type == "MESH" else []
+            scene.build_plan(doc, targets, scene=context.scene)
         except PlanInputError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        target = bpy.data.objects.get(doc["target"]["name"])
-        targets = [target] if target is not None and target.type == "MESH" else []
-        scene.build_plan(doc, targets, scene=context.scene)
         planning.record(doc, context.scene)
         self.report({"INFO"}, f"Imported {len(doc['views'])} views from {self.filepath}")
         return {"FINISHED"}
