@@ -8,6 +8,8 @@ import argparse
 import io
 import math
 import os
+import secrets
+import stat
 import sys
 import time
 import traceback
@@ -19,7 +21,7 @@ from ..core.candidates import METHODS as CANDIDATE_METHODS
 from ..core.covering import SOLVERS
 from ..core.errors import PlanCancelled, PlanInputError
 from ..core.pipeline import VIEW_COSTS, PlanSettings, plan_scan
-from ..core.plan import save_document, write_atomic
+from ..core.plan import save_document
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, preset
 from . import planning, render, target
 from .defaults import BACKEND, PLAN, SENSOR_TYPE
@@ -115,18 +117,157 @@ def read_costs(path):
     return np.asarray(costs, dtype=np.float64).ravel()
 
 
+_KINDS = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISFIFO, "a named pipe"), (stat.S_ISSOCK, "a socket"))
+
+
+def _not_regular(full):
+    """What the existing `full` is when it is not a regular file ('a character device'), else None."""
+    try:
+        mode = os.stat(full).st_mode
+    except FileNotFoundError:
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    return next((kind for test, kind in _KINDS if test(mode)), "not a regular file")
+
+
 def check_output(path, option):
-    """Refuse an output path that cannot be written, before any work is done."""
+    """Refuse an output path that cannot be written, before any work is done; returns the file to write.
+
+    A symbolic link is followed (its target is written, as `open` would); a target that exists and is not a
+    regular file (a device such as /dev/null or /dev/full, a named pipe) is refused, since a rename would
+    replace it.
+    """
     if path is None:
-        return
-    full = os.path.abspath(path)
-    folder = os.path.dirname(full)
-    if os.path.isdir(full):
+        return None
+    full = os.path.realpath(os.path.abspath(path))
+    folder = os.path.dirname(os.path.abspath(path))
+    kind = _not_regular(full)
+    if kind == "a directory":
         raise PlanInputError(f"cannot write {option} {path}: it is a directory")
-    if not os.path.isdir(folder):
+    if kind is not None:
+        raise PlanInputError(f"cannot write {option} {path}: it is {kind}, not a regular file")
+    if not os.path.isdir(os.path.dirname(full)):
         raise PlanInputError(f"cannot write {option} {path}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK) or (os.path.exists(full) and not os.access(full, os.W_OK)):
+    if not os.access(os.path.dirname(full), os.W_OK) or (os.path.exists(full) and not os.access(full, os.W_OK)):
         raise PlanInputError(f"cannot write {option} {path}: permission denied")
+    return full
+
+
+def _reason(exc):
+    """The one-line reason of a failed write: the OS's words, or the first line of Blender's error."""
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc)
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = lines[0] if lines else exc.__class__.__name__
+    return text[len("Error: "):] if text.startswith("Error: ") else text
+
+
+class Outputs:
+    """The run's output files: checked before any work, each written completely beside its target, renamed
+    over the targets only when all of them are.
+
+    `stage(option, write)` calls write(temporary path) for a hidden file in the target's folder (same file
+    system, so the final rename is atomic; same folder, so a .blend's relative paths stay right), checks
+    that it exists and flushes it to the disk. A write that fails (no space, a folder that disappeared, a
+    file too large, Blender's error) raises PlanInputError with the path and the reason and removes every
+    temporary file: no partial file is left and no target is touched. `commit` renames them all.
+    """
+
+    def __init__(self):
+        self.targets = {}           # option -> (path as given, file to write)
+        self.staged = []            # (temporary, file to write, option, path as given)
+
+    def add(self, path, option):
+        full = check_output(path, option)
+        if full is None:
+            return
+        for other, (given, existing) in self.targets.items():
+            if existing == full:
+                raise PlanInputError(f"cannot write {option} {path}: it is the same file as {other} {given}")
+        self.targets[option] = (path, full)
+
+    def _fail(self, option, exc):
+        path, full = self.targets[option]
+        self.discard()
+        if not os.path.isdir(os.path.dirname(full)):
+            folder = os.path.dirname(os.path.abspath(path))
+            raise PlanInputError(f"cannot write {option} {path}: folder {folder} no longer exists") from None
+        raise PlanInputError(f"cannot write {option} {path}: {_reason(exc)}") from None
+
+    def stage(self, option, write, suffix=None, complete=None):
+        """Write the output of `option` through `write(path)` into a temporary file beside its target.
+
+        `complete(path)`, when given, tells whether the file is whole (Blender does not always say when a
+        write fails: its file is then cut short).
+        """
+        path, full = self.targets[option]
+        folder, name = os.path.split(full)
+        suffix = suffix if suffix is not None else os.path.splitext(name)[1]
+        temp = os.path.join(folder, f".{name}.{secrets.token_hex(4)}.tmp{suffix}")
+        self.staged.append((temp, full, option, path))
+        try:
+            write(temp)
+            if not os.path.isfile(temp) or os.path.getsize(temp) == 0:
+                raise OSError(0, "nothing was written" + _why_short(folder))
+            if complete is not None and not complete(temp):
+                raise OSError(0, "the file was written incompletely" + _why_short(folder, os.path.getsize(temp)))
+            fd = os.open(temp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            self._fail(option, exc)
+        except RuntimeError as exc:         # Blender's report (whose errno may be a later one): say what we see
+            self._fail(option, RuntimeError(_reason(exc) + _why_short(folder)))
+
+    def commit(self):
+        """Rename every staged file over its target (a target that became a special file meanwhile is refused)."""
+        for _, full, option, path in self.staged:
+            kind = _not_regular(full)
+            if kind is not None:
+                self.discard()
+                raise PlanInputError(f"cannot write {option} {path}: it is {kind}, not a regular file")
+        while self.staged:
+            temp, full, option, _ = self.staged[0]
+            try:
+                os.replace(temp, full)
+            except OSError as exc:
+                self._fail(option, exc)
+            self.staged.pop(0)
+
+    def discard(self):
+        """Remove every staged file that was not renamed yet (and what Blender leaves while saving)."""
+        for temp, *_ in self.staged:
+            for leftover in (temp, temp + "@"):
+                try:
+                    os.unlink(leftover)
+                except OSError:
+                    pass
+        self.staged = []
+
+
+def _why_short(folder, size=None):
+    """' (no space left on device)' or ' (the file-size limit, ulimit -f)' when either explains a short write
+    (of `size` bytes; None: unknown, any file-size limit is named)."""
+    try:
+        fs = os.statvfs(folder)
+        if fs.f_bavail * fs.f_frsize < 1 << 20:
+            return " (no space left on device)"
+    except OSError:
+        pass
+    try:
+        import resource
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if limit != resource.RLIM_INFINITY and (size is None or size >= limit):
+            return " (the file-size limit, ulimit -f)"
+    except (ImportError, OSError, ValueError):
+        pass
+    return ""
 
 
 class ProgressBar:
@@ -180,15 +321,48 @@ def load_targets(args):
 
 
 def dump_matrix(path, result):
+    """Write the contract's matrix dump to `path` (a new file: cmd_plan stages it beside the target).
+
+    Compressed in memory first: a zip file left half-written by a failing disk would complain on stderr.
+    """
     m = result.matrix
     buf = io.BytesIO()
-    np.savez_compressed(
+    # Uncompressed: zlib took 11 s of a 57 s run on a 26 M-pair room (106 MB written instead of 37 MB).
+    np.savez(
         buf, points=result.samples.points, normals=result.samples.normals, weights=result.samples.weights,
         view_position=result.candidates.position, view_direction=result.candidates.direction,
         view_up=result.candidates.up, view_indptr=m.indptr, view_points=m.indices,
         selected=np.asarray(result.cover.selected, dtype=np.int64),
         mesh_vertices=result.mesh.vertices, mesh_faces=result.mesh.faces)
-    write_atomic(path, buf.getvalue(), mode="wb")
+    with open(path, "xb") as fh:
+        fh.write(buf.getbuffer())
+
+
+def complete_blend(path):
+    """Whether the .blend at `path` is whole: an uncompressed file's ENDB block, or zstd's seek-table footer."""
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+        fh.seek(max(os.path.getsize(path) - 32, 0))
+        tail = fh.read()
+    if head.startswith(b"BLENDER"):
+        return b"ENDB" in tail
+    if head.startswith(b"\x28\xb5\x2f\xfd"):
+        return tail.endswith(b"\xb1\xea\x92\x8f")
+    return head.startswith(b"\x1f\x8b")       # gzip (before Blender 3.0): not checked further
+
+
+def complete_png(path):
+    """Whether the PNG at `path` is whole: its signature and, last, the IEND chunk."""
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+        fh.seek(max(os.path.getsize(path) - 12, 0))
+        tail = fh.read()
+    return head == b"\x89PNG\r\n\x1a\n" and tail == b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
+def save_blend(path):
+    """Save the scene to `path` as a copy (the session keeps no file name)."""
+    bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False, copy=True)
 
 
 def summary(result):
@@ -241,9 +415,10 @@ def cmd_plan(args):
     settings = settings_from_args(args)
     if not (math.isfinite(args.scale) and args.scale > 0):
         raise PlanInputError(f"--scale must be a positive number, got {args.scale:g}")
+    outputs = Outputs()
     for path, option in ((args.out, "--out"), (args.blend, "--blend"), (args.render, "--render"),
                          (args.dump_matrix, "--dump-matrix")):
-        check_output(path, option)
+        outputs.add(path, option)
     if args.mesh is not None:
         target.check_mesh_file(args.mesh, args.object)
     objects, name, source = load_targets(args)
@@ -251,14 +426,20 @@ def cmd_plan(args):
     result = plan_scan(mesh, settings, caster, scale=args.scale, progress=ProgressBar(not args.quiet),
                        blender_version=bpy.app.version_string)
     doc = planning.apply(result, objects)
-    if args.out:
-        save_document(doc, args.out)
-    if args.dump_matrix:
-        dump_matrix(args.dump_matrix, result)
-    if args.render:
-        render.render_plan(os.path.abspath(args.render), doc)
-    if args.blend:
-        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.blend), check_existing=False)
+    # Every output complete beside its target first, then all renamed: a failure leaves nothing behind.
+    try:
+        if args.out:
+            outputs.stage("--out", lambda path: save_document(doc, path))
+        if args.dump_matrix:
+            outputs.stage("--dump-matrix", lambda path: dump_matrix(path, result))
+        if args.render:
+            outputs.stage("--render", lambda path: render.render_plan(path, doc), suffix=".png",
+                          complete=complete_png)
+        if args.blend:
+            outputs.stage("--blend", save_blend, suffix=".blend", complete=complete_blend)
+        outputs.commit()
+    finally:
+        outputs.discard()
     print(summary(result))
     return 0
 

@@ -13,8 +13,9 @@ class PlanJob:
     the request to stop was seen).
     """
 
-    def __init__(self, mesh, settings, caster, blender_version):
+    def __init__(self, mesh, settings, caster, blender_version, memory=None):
         self.mesh, self.settings, self.caster, self.blender_version = mesh, settings, caster, blender_version
+        self.memory = memory            # core.budget.check's answer, when the operator has it already
         self.progress, self.text, self.cancel_requested = 0.0, "starting", False
         self.result, self.error = None, None
 
@@ -25,7 +26,7 @@ class PlanJob:
         try:
             self.result = plan_scan(self.mesh, self.settings, self.caster, progress=self._progress,
                                     should_cancel=lambda: self.cancel_requested,
-                                    blender_version=self.blender_version)
+                                    blender_version=self.blender_version, budget=self.memory)
         except PlanCancelled:
             self.error = "cancelled"
         except PlanInputError as exc:

@@ -12,6 +12,7 @@ Modules, in pipeline order:
 - `registration`   cross-correlation sigma and the registration graph
 - `covering/`      the covering solvers by name: greedy, registration-greedy, best, exact (its own index)
 - `plan`           the plan and its view-plan JSON (version 1)
+- `budget`         the peak memory of a run, estimated and checked before it starts
 - `pipeline`       settings and the whole run with progress and cancel
 
 `core` never imports bpy or mathutils; Blender glue lives in `addon/`.

@@ -187,7 +187,7 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
 
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
-            block_entries: int = 250_000, chunk_pairs: int = 100_000) -> SparseBoolMatrix:
+            block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -200,6 +200,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     margin : frustum margin; None = the sensor's (planning), 0 = full frustum (verification)
     progress : callable(fraction, text) or None
     should_cancel : callable() -> bool or None; True raises PlanCancelled
+    check_pairs : callable(found, views_done, views) or None, called after each chunk with the measurable
+        pairs found so far; it raises to stop a matrix that grows past the memory (core/budget.py)
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
@@ -212,6 +214,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                  pairs_after_tests=0, rays_cast=0, pairs_measurable=0,
                  seconds_culling=0.0, seconds_tests=0.0, seconds_visibility=0.0)
     rows_out, cols_out = [], []
+    found = 0
     two_emitters = sensor.type == "triangulation"
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
@@ -249,6 +252,9 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             rows_out.append(row[free].astype(np.int32))
             cols_out.append(view[free].astype(np.int32))
             stats["seconds_visibility"] += time.perf_counter() - t
+            found += len(rows_out[-1])
+            if check_pairs is not None:
+                check_pairs(found, int(vi[last - 1]) + 1, v)
             first = last
             if should_cancel is not None and should_cancel():
                 raise PlanCancelled("measurability cancelled")

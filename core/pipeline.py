@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import budget as budget_mod
 from . import candidates as candidates_mod
 from . import covering, measurability, plan, registration, sampling, sparse
 from .errors import PlanInputError
@@ -147,11 +148,16 @@ class _Progress:
 
 
 def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1.0, progress=None,
-              should_cancel=None, blender_version=None) -> PlanResult:
-    """Plan views for `mesh`; see the module docstring."""
+              should_cancel=None, blender_version=None, budget=None) -> PlanResult:
+    """Plan views for `mesh`; see the module docstring.
+
+    `budget` is `core.budget.check`'s answer for these arguments when the caller has it already; without
+    it the sizes are checked here first (PlanTooLarge, before any work, when the run would not fit).
+    """
     settings.validated()
     if not (math.isfinite(scale) and scale > 0):
         raise PlanInputError(f"scale must be a positive number, got {scale}")
+    budget = budget_mod.check(mesh, settings, caster) if budget is None else budget
     sensor = settings.sensor
     bar = _Progress(progress)
     timing = {}
@@ -172,7 +178,7 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     bar.stage("measurability")
     t = time.perf_counter()
     matrix = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, progress=bar,
-                                   should_cancel=should_cancel)
+                                   should_cancel=should_cancel, check_pairs=budget.check_pairs)
     timing["measurability"] = time.perf_counter() - t
 
     bar.stage("covering")
@@ -196,5 +202,5 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     backend = getattr(caster, "name", type(caster).__name__)
     # Not part of the contract's blocks (timing holds seconds only): what the run did, for diagnosis.
     document["diagnostics"] = {"backend": backend, "measurability": dict(matrix.stats),
-                               "registration_graph": dict(cover.graph)}
+                               "registration_graph": dict(cover.graph), "memory": budget.to_json()}
     return PlanResult(mesh, samples, cands, matrix, cover, sigma, edges, connected, timing, document, backend)

@@ -7,6 +7,7 @@ import bpy
 from ..addon import planning, scene
 from ..addon.job import PlanJob
 from ..addon.target import kind_of
+from ..core import budget
 from ..core.errors import PlanInputError
 from .poll import check
 
@@ -54,10 +55,12 @@ class SCANPLANNER_OT_plan_scan(bpy.types.Operator):
             self.objects = [context.active_object]
             mesh, caster = planning.prepare(self.objects, context.active_object.name, "",
                                             settings.resolved_backend(context))
+            # Sizes that would not fit in memory are refused here, before a worker starts (under a second).
+            memory = budget.check(mesh, plan_settings, caster)
         except PlanInputError as exc:
             self.report({"ERROR"}, str(exc))
             return False
-        self.job = PlanJob(mesh, plan_settings, caster, bpy.app.version_string)
+        self.job = PlanJob(mesh, plan_settings, caster, bpy.app.version_string, memory)
         return True
 
     def _finish(self, context):
