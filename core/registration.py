@@ -443,10 +443,7 @@ class RegistrationGraph:
             return False
         if self.complete or len(columns) == 1:
             return True
-        sigma = self.sigma(columns)
-        a, b = np.nonzero(np.triu(sigma >= self.threshold, k=1))
-        root = connected_roots(len(columns), a, b)
-        return bool(np.all(root == root[0]))
+        return is_connected(len(columns), registration_edges(self.sigma(columns), self.threshold))
 
     def sigma(self, views) -> np.ndarray:
         """(k, k) float sigma between the given candidates (diagonal = |S_j| / m_S), exact."""
@@ -513,16 +510,6 @@ def is_connected(n_nodes: int, edges) -> bool:
     """Whether the graph on nodes 0..n-1 with the given [a, b, ...] edges is connected (one node is)."""
     if n_nodes == 0:
         return False
-    parent = list(range(n_nodes))
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for e in edges:
-        ra, rb = find(int(e[0])), find(int(e[1]))
-        if ra != rb:
-            parent[ra] = rb
-    return len({find(i) for i in range(n_nodes)}) == 1
+    ends = np.asarray([e[:2] for e in edges], dtype=np.int64).reshape(-1, 2)
+    root = connected_roots(n_nodes, ends[:, 0], ends[:, 1])
+    return bool(np.all(root == root[0]))

@@ -137,27 +137,67 @@ def farthest_point_indices(points, count: int, start: int, cell: float | None = 
     return indices, owner
 
 
-class NeighbourCells:
+class _Grid:
+    """Dense points bucketed in cubic cells, to list those near a point."""
+
+    def __init__(self, points, cell, guard: int = 0):
+        """`guard` empty cells on every side: with 1, the keys of a cell's 26 neighbours never alias."""
+        self.cell = max(float(cell), 1e-300)
+        self.origin = points.min(axis=0)
+        self.guard = int(guard)
+        cells = np.floor((points - self.origin) / self.cell).astype(np.int64)
+        self.dims = cells.max(axis=0) + 1 + 2 * self.guard
+        keys = self.key_of(points)
+        self.order = np.argsort(keys, kind="stable")
+        self.keys, self.start, self.count = np.unique(keys[self.order], return_index=True, return_counts=True)
+        self.all = np.arange(len(points))
+        self._offsets = {}
+
+    def key_of(self, points) -> np.ndarray:
+        """(n,) int64 the cell key of each point (n, 3)."""
+        c = np.floor((np.asarray(points) - self.origin) / self.cell).astype(np.int64) + self.guard
+        return (c[..., 0] * self.dims[1] + c[..., 1]) * self.dims[2] + c[..., 2]
+
+    def within(self, centre, radius):
+        """Indices of the points in the cells touched by the ball (centre, radius), maybe a few more.
+
+        Keys of out-of-grid neighbour cells may alias other cells; that only adds
+        points, which the caller measures exactly anyway.
+        """
+        reach = int(np.ceil(radius / self.cell)) if np.isfinite(radius) else 1 << 30
+        if (2 * reach + 1) ** 3 * 4 > len(self.keys):
+            return self.all
+        offsets = self._offsets.get(reach)
+        if offsets is None:
+            r = np.arange(-reach, reach + 1)
+            gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
+            offsets = self._offsets[reach] = (gx.ravel() * self.dims[1] + gy.ravel()) * self.dims[2] + gz.ravel()
+        keys = self.key_of(centre) + offsets
+        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        pos = pos[self.keys[pos] == keys]
+        start, count = self.start[pos], self.count[pos]
+        offsets = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        return self.order[np.repeat(start, count) + offsets]
+
+
+class NeighbourCells(_Grid):
     """Points bucketed in cubic cells of side `radius`, with a guard layer so neighbour keys never alias.
 
-    Attributes
-    ----------
+    Attributes (besides `_Grid`'s)
+    ------------------------------
+    points : (n, 3) float64
     key : (n,) int64 cell of each point
-    keys, start, count : (c,) the occupied cells, ascending, and each one's run in `order` (n,)
     offsets : (27,) int64 key offsets of a cell's neighbours (itself included)
     """
 
     def __init__(self, points, radius: float):
         self.points = np.asarray(points, dtype=np.float64)
-        self.radius = max(float(radius), 1e-300)
-        cells = np.floor((self.points - self.points.min(axis=0)) / self.radius).astype(np.int64) + 1
-        dims = cells.max(axis=0) + 2
-        self.key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-        self.order = np.argsort(self.key, kind="stable")
-        self.keys, self.start, self.count = np.unique(self.key[self.order], return_index=True, return_counts=True)
+        super().__init__(self.points, radius, guard=1)
+        self.radius = self.cell
+        self.key = self.key_of(self.points)
         r = np.arange(-1, 2)
         gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
-        self.offsets = (gx.ravel() * dims[1] + gy.ravel()) * dims[2] + gz.ravel()
+        self.offsets = (gx.ravel() * self.dims[1] + gy.ravel()) * self.dims[2] + gz.ravel()
 
     def _runs(self, want):
         pos = np.minimum(np.searchsorted(self.keys, want), len(self.keys) - 1)
@@ -188,40 +228,3 @@ class NeighbourCells:
             d = self.points[i] - self.points[j]
             near = np.einsum("ij,ij->i", d, d) <= r2
             yield i[near], j[near]
-
-
-class _Grid:
-    """Dense points bucketed in cubic cells, to list those near a point."""
-
-    def __init__(self, points, cell):
-        self.cell = max(float(cell), 1e-300)
-        self.origin = points.min(axis=0)
-        cells = np.floor((points - self.origin) / self.cell).astype(np.int64)
-        self.dims = cells.max(axis=0) + 1
-        keys = (cells[:, 0] * self.dims[1] + cells[:, 1]) * self.dims[2] + cells[:, 2]
-        self.order = np.argsort(keys, kind="stable")
-        self.keys, self.start, self.count = np.unique(keys[self.order], return_index=True, return_counts=True)
-        self.all = np.arange(len(points))
-        self._offsets = {}
-
-    def within(self, centre, radius):
-        """Indices of the points in the cells touched by the ball (centre, radius), maybe a few more.
-
-        Keys of out-of-grid neighbour cells may alias other cells; that only adds
-        points, which the caller measures exactly anyway.
-        """
-        reach = int(np.ceil(radius / self.cell)) if np.isfinite(radius) else 1 << 30
-        if (2 * reach + 1) ** 3 * 4 > len(self.keys):
-            return self.all
-        offsets = self._offsets.get(reach)
-        if offsets is None:
-            r = np.arange(-reach, reach + 1)
-            gx, gy, gz = np.meshgrid(r, r, r, indexing="ij")
-            offsets = self._offsets[reach] = (gx.ravel() * self.dims[1] + gy.ravel()) * self.dims[2] + gz.ravel()
-        c = np.floor((centre - self.origin) / self.cell).astype(np.int64)
-        keys = (c[0] * self.dims[1] + c[1]) * self.dims[2] + c[2] + offsets
-        pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        pos = pos[self.keys[pos] == keys]
-        start, count = self.start[pos], self.count[pos]
-        offsets = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-        return self.order[np.repeat(start, count) + offsets]
