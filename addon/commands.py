@@ -60,6 +60,9 @@ def build_parser():
                    help="candidate views (default %(default)s)")
     p.add_argument("--candidate-method", choices=CANDIDATE_METHODS, default=PLAN["candidate_method"],
                    help="candidate generation (default: normal-offset, tripod-grid for tls)")
+    p.add_argument("--connect-candidates", action=argparse.BooleanOptionalAction, default=PLAN["connect_candidates"],
+                   help="when the candidates' registration graph falls apart, add views between its components "
+                        "and plan again (default: on)")
     p.add_argument("--solver", default=PLAN["solver"],
                    help=f"covering solver: {', '.join(SOLVERS)} (default %(default)s)")
     p.add_argument("--registration-threshold", type=float, default=PLAN["registration_threshold"], metavar="T",
@@ -384,8 +387,15 @@ def summary(result):
         f"matrix      {d['candidates']['count']} candidates x {cov['points']} samples, "
         f"{stats['pairs_measurable']} measurable pairs, {stats['rays_cast']} rays ({result.backend})",
         "time        " + ", ".join(f"{k} {t[k]:.2f} s" for k in ("sampling", "candidates", "measurability",
-                                                                   "covering", "total")),
+                                                                   "connecting", "covering", "total") if k in t),
     ]
+    joined = d.get("diagnostics", {}).get("connecting")
+    if joined and joined["added"]:
+        rounds = joined["rounds"]
+        lines.insert(2, f"candidates  {d['candidates']['count'] - joined['added']} + {joined['added']} connecting "
+                        f"views ({rounds} round{'s' if rounds != 1 else ''}; the widest registration component "
+                        f"measures {100 * joined['reach_before']:.1f}% -> {100 * joined['reach_after']:.1f}% of the "
+                        f"coverable area)")
     if not d["solver"]["target_met"]:
         lines.append(f"target coverage not met: {d['solver']['message']}")
     hint = planning.coverage_hint(d)
@@ -404,7 +414,8 @@ def cmd_presets():
 def settings_from_args(args):
     """The validated PlanSettings of `plan`'s arguments."""
     return PlanSettings(sensor=sensor_from_args(args), samples=args.samples, candidates=args.candidates,
-                        candidate_method=args.candidate_method, solver=args.solver,
+                        candidate_method=args.candidate_method, connect_candidates=args.connect_candidates,
+                        solver=args.solver,
                         registration_threshold=args.registration_threshold,
                         target_coverage=args.target_coverage, seed=args.seed, time_limit=args.time_limit,
                         view_cost=args.view_cost, home=args.home, cost_per_metre=args.cost_per_metre,

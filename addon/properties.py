@@ -122,6 +122,9 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
                             max=100000)
     candidate_method: EnumProperty(name="Method", items=METHOD_ITEMS, default="DEFAULT",
                                    description="How candidate views are generated")
+    connect_candidates: BoolProperty(name="Connecting Candidates", default=PLAN["connect_candidates"],
+                                     description="When the candidates' registration graph falls apart, add views "
+                                                 "between its components and plan again")
     solver: EnumProperty(name="Solver", items=SOLVER_ITEMS, default=PLAN["solver"],
                          description="Set-covering method")
     registration_threshold: FloatProperty(name="Registration Threshold", default=PLAN["registration_threshold"],
@@ -182,6 +185,7 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     def to_plan_settings(self) -> PlanSettings:
         return PlanSettings(sensor=self.to_sensor(), samples=self.samples, candidates=self.candidates,
                             candidate_method=None if self.candidate_method == "DEFAULT" else self.candidate_method,
+                            connect_candidates=self.connect_candidates,
                             solver=self.solver, registration_threshold=self.registration_threshold,
                             target_coverage=self.target_coverage, seed=self.seed, time_limit=self.time_limit,
                             view_cost=self.view_cost, cost_per_metre=self.cost_per_metre).validated()

@@ -74,15 +74,16 @@ SAMPLING_FACE_BYTES = 16     # the faces' cumulative areas and their search
 
 # -- candidates (candidates.generate) --------------------------------------------------------------------
 CANDIDATE_OVERSAMPLE = 4     # normal_offset samples its base points with oversample=4
-# footprint_normals: per point its cell key, order and the cells' runs (NeighbourCells, ~10 int64) ...
-NEIGHBOUR_POINT_BYTES = 100
-# ... then either dense blocks of 1,000,000 distances (the (k, n, 3) difference, its norm, the mask and the
-# weighted mask: ~48 B an entry), or the pairs of 4,096 points at a time against their 27 neighbour cells
-# (indices, shifts, both points and their difference: ~110 B a pair). The sparse path is taken only when
-# the neighbourhoods hold at most 1/8 of all pairs (candidates.footprint_normals).
-FOOTPRINT_DENSE_BYTES = 48 * 1_000_000
+# footprint_frames: per point its cell key, order and the cells' runs (NeighbourCells, ~10 int64), its 13
+# sums and the (3, 3) moments, projector and eigenvectors (~400 B) ...
+NEIGHBOUR_POINT_BYTES = 500
+# ... then either dense blocks of 1,000,000 distances (the (k, n, 3) difference, its norm, the float mask:
+# ~64 B an entry), or the pairs of 4,096 points at a time against their 27 neighbour cells (indices,
+# shifts, both points, their difference and the 13 weighted columns: ~240 B a pair). The sparse path is
+# taken only when the neighbourhoods hold at most 1/8 of all pairs (candidates._footprint_sums).
+FOOTPRINT_DENSE_BYTES = 64 * 1_000_000
 FOOTPRINT_CHUNK_POINTS = 4096
-FOOTPRINT_PAIR_BYTES = 110
+FOOTPRINT_PAIR_BYTES = 240
 FOOTPRINT_SPARSE_SHARE = 1 / 8
 FOOTPRINT_SHARE_MARGIN = 1.5
 VIEW_SPHERE_BYTES = 200      # view_sphere: directions, positions and up vectors with their temporaries
@@ -467,7 +468,7 @@ class Pilot:
 
 
 def footprint_radius(sensor) -> float | None:
-    """The radius normal_offset averages normals over (the footprint at standoff), None without a fov."""
+    """The radius normal_offset takes the footprint frames over (the footprint at standoff), None without a fov."""
     if sensor.fov is None:
         return None
     return float(sensor.standoff) * math.tan(math.radians(min(map(float, sensor.fov))) / 2)

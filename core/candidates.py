@@ -39,6 +39,7 @@ class Candidates:
     method : str
     standoff : float, metres
     layout : str, for tripod-grid whether the grid is 'inside', 'around' or 'inside+around' the target
+    connecting : int, how many of the last candidates are connecting views (core/connecting.py)
     """
 
     position: np.ndarray
@@ -47,13 +48,14 @@ class Candidates:
     method: str
     standoff: float
     layout: str = ""
+    connecting: int = 0
 
     def __len__(self):
         return len(self.position)
 
 
 def up_vectors(direction):
-    """Unit up vectors perpendicular to `direction` (v, 3), as close to world +Z as possible."""
+    """Unit up vectors perpendicular to `direction` (v, 3), as close to world +Z as possible (view sphere)."""
     ref = np.tile([0.0, 0.0, 1.0], (len(direction), 1))
     vertical = np.abs(direction[:, 2]) > 0.999
     ref[vertical] = [0.0, 1.0, 0.0]
@@ -61,56 +63,146 @@ def up_vectors(direction):
     return up / np.linalg.norm(up, axis=1)[:, None]
 
 
-def footprint_normals(points, normals, weights, radius, chunk: int = 1_000_000, should_cancel=None,
-                      progress=None):
-    """(n, 3) unit area-weighted mean normal of the samples within `radius` of each sample.
+# Rolls per candidate position: a triangulation head's camera sits on one side of its laser, so the four
+# quarter turns are four different sensors; a camera's rectangle repeats after a half turn.
+ROLLS = {"triangulation": 4, "camera": 2, "tls": 1}
 
-    The normal at the scale of the sensor's footprint: on a sharp edge it leans
-    between the two faces, so views there see both and can register across it.
-    Only the pairs in neighbouring cells of side `radius` are measured; when
-    the footprint is so wide that they are most pairs anyway, dense blocks of
-    `chunk` distances are faster.
+
+def _footprint_sums(points, normals, weights, radius, chunk, should_cancel, progress):
+    """Per sample, over the samples within `radius`: sum of w n (3), of w (1), of w d (3), of w d d^T (6).
+
+    d = p_j - p_i is measured from each sample itself. Only the pairs in neighbouring cells of side
+    `radius` are measured; when the footprint is so wide that they are most pairs anyway, dense blocks of
+    `chunk` distances are faster (and the moments come from sums about the centroid).
+
+    Returns (n, 13) float64.
     """
     n = len(points)
     cells = NeighbourCells(points, radius)
-    out = np.zeros_like(normals)
+    out = np.zeros((n, 13))
+    pairs_upper = [(a, b) for a in range(3) for b in range(a, 3)]
     if cells.candidate_pairs() > n * n // 8:
+        centred = points - points.mean(axis=0)
+        feats = np.column_stack([normals, np.ones(n), centred] + [centred[:, a] * centred[:, b] for a, b in pairs_upper])
+        feats *= weights[:, None]
         step = max(1, chunk // max(n, 1))
         for s in range(0, n, step):
             if should_cancel is not None and should_cancel():
                 raise PlanCancelled("candidates cancelled")
             if progress is not None:
                 progress(s / n, "footprint normals")
-            d = points[s:s + step, None, :] - points[None]
-            near = np.einsum("ijk,ijk->ij", d, d) <= radius * radius
-            out[s:s + step] = (near * weights[None]) @ normals
+            d = centred[s:s + step, None, :] - centred[None]
+            near = (np.einsum("ijk,ijk->ij", d, d) <= radius * radius).astype(np.float64)
+            acc = near @ feats
+            c = centred[s:s + step]
+            w, m1 = acc[:, 3], acc[:, 4:7]           # sum w, sum w q  (q about the centroid)
+            out[s:s + step, :4] = acc[:, :4]
+            out[s:s + step, 4:7] = m1 - w[:, None] * c
+            for k, (a, b) in enumerate(pairs_upper):  # sum w (q - c)_a (q - c)_b
+                out[s:s + step, 7 + k] = acc[:, 7 + k] - c[:, a] * m1[:, b] - c[:, b] * m1[:, a] + w * c[:, a] * c[:, b]
     else:
         for i, j in cells.pairs():
             if should_cancel is not None and should_cancel():
                 raise PlanCancelled("candidates cancelled")
-            for axis in range(3):
-                out[:, axis] += np.bincount(i, weights=weights[j] * normals[j, axis], minlength=n)
+            d = points[j] - points[i]
+            w = weights[j]
+            cols = [w * normals[j, 0], w * normals[j, 1], w * normals[j, 2], w, w * d[:, 0], w * d[:, 1], w * d[:, 2]]
+            cols += [w * d[:, a] * d[:, b] for a, b in pairs_upper]
+            for k, col in enumerate(cols):
+                out[:, k] += np.bincount(i, weights=col, minlength=n)
             if progress is not None and len(i):
                 progress((int(i[-1]) + 1) / n, "footprint normals")
+    return out
+
+
+def footprint_frames(points, normals, weights, radius, chunk: int = 1_000_000, should_cancel=None, progress=None):
+    """The surface at the scale of the sensor's footprint: its mean normal and its long tangent direction.
+
+    The normal is the area-weighted mean normal of the samples within `radius`
+    of each sample: on a sharp edge it leans between the two faces, so views
+    there see both and can register across it. The tangent is the principal
+    axis of the footprint's second moments projected on the plane across that
+    normal: along a groove, a cylinder's axis, a rim. Both come from the surface
+    alone, so they turn with the object.
+
+    Returns
+    -------
+    normal : (n, 3) float64, unit
+    tangent : (n, 3) float64, unit, perpendicular to `normal`
+    """
+    sums = _footprint_sums(points, normals, weights, radius, chunk, should_cancel, progress)
+    out = sums[:, :3]
     length = np.linalg.norm(out, axis=1)
     flat = length < 1e-9 * max(float(weights.max()), 1e-300)      # opposite sides cancel: keep the own normal
     out[flat] = normals[flat]
-    return out / np.linalg.norm(out, axis=1)[:, None]
+    normal = out / np.linalg.norm(out, axis=1)[:, None]
+    # Second moments about the footprint's own centroid, projected across the normal.
+    w = np.maximum(sums[:, 3], 1e-300)
+    mean = sums[:, 4:7] / w[:, None]
+    moments = np.empty((len(points), 3, 3))
+    for k, (a, b) in enumerate((a, b) for a in range(3) for b in range(a, 3)):
+        moments[:, a, b] = moments[:, b, a] = sums[:, 7 + k] / w - mean[:, a] * mean[:, b]
+    across = np.eye(3)[None] - normal[:, :, None] * normal[:, None, :]
+    _, vectors = np.linalg.eigh(across @ moments @ across)
+    tangent = vectors[:, :, 2]
+    tangent -= np.einsum("ij,ij->i", tangent, normal)[:, None] * normal
+    length = np.linalg.norm(tangent, axis=1)
+    # A footprint of one sample (or a perfectly symmetric one) has no long axis: any tangent will do.
+    lone = length < 1e-6
+    tangent[lone] = np.cross(normal[lone], _least_aligned_axis(normal[lone]))
+    return normal, tangent / np.linalg.norm(tangent, axis=1)[:, None]
+
+
+def _least_aligned_axis(vectors):
+    """(n, 3) the coordinate axis least aligned with each of `vectors` (n, 3)."""
+    return np.eye(3)[np.argmin(np.abs(vectors), axis=1)]
+
+
+def footprint_normals(points, normals, weights, radius, chunk: int = 1_000_000, should_cancel=None,
+                      progress=None):
+    """(n, 3) unit area-weighted mean normal of the samples within `radius` of each sample (footprint_frames)."""
+    return footprint_frames(points, normals, weights, radius, chunk, should_cancel, progress)[0]
+
+
+def rolled(position, direction, tangent, rolls: int):
+    """Each view `rolls` times, turned about its axis in equal steps from `tangent` as up.
+
+    Parameters
+    ----------
+    position, direction, tangent : (n, 3) float64; `tangent` unit and perpendicular to `direction`
+
+    Returns
+    -------
+    position, direction, up : (n * rolls, 3) float64, the rolls of a position next to each other
+    """
+    right = np.cross(direction, tangent)
+    angle = 2.0 * math.pi * np.arange(rolls) / rolls
+    up = np.cos(angle)[None, :, None] * tangent[:, None, :] + np.sin(angle)[None, :, None] * right[:, None, :]
+    return np.repeat(position, rolls, axis=0), np.repeat(direction, rolls, axis=0), up.reshape(-1, 3)
 
 
 def normal_offset(mesh: TargetMesh, sensor: Sensor, count: int, seed: int, progress=None,
                   should_cancel=None) -> Candidates:
-    """Scott's candidates: p + standoff * n, looking along -n, with n the footprint-scale normal."""
-    base = sample_surface(mesh, count, seed=seed + 7919, oversample=4, should_cancel=should_cancel,
+    """Scott's candidates: p + standoff * n, looking along -n, with n the footprint-scale normal.
+
+    Each position is taken in ROLLS[sensor.type] rolls, from the footprint's long
+    tangent as up: `count` views in all at ceil(count / rolls) positions, the
+    last position's rolls cut to `count`. Nothing depends on the world axes.
+    """
+    rolls = ROLLS[sensor.type]
+    base = sample_surface(mesh, -(-count // rolls), seed=seed + 7919, oversample=4, should_cancel=should_cancel,
                           progress=None if progress is None else lambda f, t: progress(0.7 * f, t))
-    normals = base.normals
-    if sensor.fov is not None:
+    if sensor.fov is None:
+        # A tripod head is level: one roll, the world's up (tls).
+        direction = -base.normals
+        position, up = base.points + sensor.standoff * base.normals, up_vectors(direction)
+    else:
         radius = sensor.standoff * math.tan(math.radians(min(sensor.fov)) / 2)
-        normals = footprint_normals(base.points, base.normals, base.weights, radius, should_cancel=should_cancel,
-                                    progress=None if progress is None else lambda f, t: progress(0.7 + 0.3 * f, t))
-    direction = -normals
-    position = base.points + sensor.standoff * normals
-    return Candidates(position, direction, up_vectors(direction), "normal-offset", float(sensor.standoff))
+        normals, tangent = footprint_frames(
+            base.points, base.normals, base.weights, radius, should_cancel=should_cancel,
+            progress=None if progress is None else lambda f, t: progress(0.7 + 0.3 * f, t))
+        position, direction, up = rolled(base.points + sensor.standoff * normals, -normals, tangent, rolls)
+    return Candidates(position[:count], direction[:count], up[:count], "normal-offset", float(sensor.standoff))
 
 
 def fibonacci_sphere(count: int):

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import budget as budget_mod
 from . import candidates as candidates_mod
-from . import covering, measurability, plan, registration, sampling, sparse
+from . import connecting, covering, measurability, plan, registration, sampling, sparse
 from .errors import PlanInputError
 from .mesh import TargetMesh
 from .sensors import Sensor
@@ -24,7 +24,8 @@ from .sensors import Sensor
 VIEW_COSTS = ("unit", "distance", "given")
 
 # Share of the progress bar per stage (measurability dominates).
-_STAGES = (("sampling", 0.08), ("candidates", 0.04), ("measurability", 0.80), ("covering", 0.08))
+_STAGES = (("sampling", 0.08), ("candidates", 0.04), ("measurability", 0.74), ("connecting", 0.06),
+           ("covering", 0.08))
 
 
 @dataclass
@@ -35,11 +36,12 @@ class PlanSettings:
     samples: int = 2000
     candidates: int = 1000
     candidate_method: str | None = None      # None: the sensor type's default
-    solver: str = "registration-greedy"
+    solver: str = "best"                      # registration-greedy, redundancy elimination, a short search
     registration_threshold: float = 0.2
     target_coverage: float = 1.0
     seed: int = 0
-    time_limit: float = 10.0                  # seconds, for the best and exact solvers
+    time_limit: float = 3.0                   # seconds, for the best and exact solvers
+    connect_candidates: bool = True           # add views between the components of the registration graph
     view_cost: str = "unit"                   # 'unit', 'distance' (1 + per_metre x distance to home) or 'given'
     home: tuple | None = None                 # home position for 'distance'; None: above the target's centre
     cost_per_metre: float = 1.0
@@ -65,6 +67,8 @@ class PlanSettings:
         covering.check_time_limit(self.time_limit)
         if self.view_cost not in VIEW_COSTS:
             raise PlanInputError(f"unknown view cost '{self.view_cost}' (choose from {', '.join(VIEW_COSTS)})")
+        if not isinstance(self.connect_candidates, (bool, np.bool_)):
+            raise PlanInputError(f"connect_candidates must be True or False, got {self.connect_candidates!r}")
         if not (math.isfinite(self.cost_per_metre) and self.cost_per_metre >= 0):
             raise PlanInputError(f"cost per metre must be >= 0, got {self.cost_per_metre}")
         if self.home is not None and (len(self.home) != 3 or not all(math.isfinite(float(c)) for c in self.home)):
@@ -181,18 +185,31 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
                                    should_cancel=should_cancel, check_pairs=budget.check_pairs)
     timing["measurability"] = time.perf_counter() - t
 
+    bar.stage("connecting")
+    t = time.perf_counter()
+    graph, joined = None, None
+    if settings.connect_candidates and settings.registration_threshold > 0 and settings.view_cost != "given":
+        # Given costs name the original candidates only: they cannot price new views.
+        cands, matrix, graph, joined = connecting.connect(
+            samples, cands, matrix, sensor, caster, mesh.epsilon, settings.registration_threshold,
+            settings.target_coverage, seed=settings.seed, mesh=mesh, progress=bar, should_cancel=should_cancel)
+    timing["connecting"] = time.perf_counter() - t
+
     bar.stage("covering")
     t = time.perf_counter()
     costs = settings.view_costs(mesh, cands)
     cover = covering.solve(settings.solver, matrix, samples.weights, settings.target_coverage,
                            settings.registration_threshold, progress=bar, should_cancel=should_cancel,
-                           costs=costs, time_limit=settings.time_limit, seed=settings.seed)
+                           costs=costs, time_limit=settings.time_limit, seed=settings.seed, graph=graph)
+    if joined is not None and joined.added and not cover.target_met and cover.message:
+        cover.message += (f" (after {joined.added} connecting views added in {joined.rounds} rounds: "
+                          f"{joined.stopped})")
     sigma = registration.sigma_matrix(matrix, cover.selected)
     edges = registration.registration_edges(sigma, settings.registration_threshold)
     connected = registration.is_connected(len(cover.selected), edges)
     timing["covering"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t_all
-    bar.name = "done"
+    bar.name, bar.base, bar.share = "done", 1.0, 0.0
     bar(1.0, "")
 
     document = plan.build_document(mesh=mesh, scale=scale, sensor=sensor, settings=settings, samples=samples,
@@ -203,4 +220,6 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     # Not part of the contract's blocks (timing holds seconds only): what the run did, for diagnosis.
     document["diagnostics"] = {"backend": backend, "measurability": dict(matrix.stats),
                                "registration_graph": dict(cover.graph), "memory": budget.to_json()}
+    if joined is not None:
+        document["diagnostics"]["connecting"] = joined.to_json()
     return PlanResult(mesh, samples, cands, matrix, cover, sigma, edges, connected, timing, document, backend)

@@ -96,7 +96,8 @@ def build_document(*, mesh, scale, sensor, settings, samples, candidates, matrix
         "sensor": sensor.to_json(),
         "sampling": {"count": int(len(samples)), "seed": int(settings.seed), "method": settings.sampling_method},
         "candidates": {"count": int(len(candidates)), "method": candidates.method,
-                       "standoff": float(candidates.standoff), "layout": candidates.layout},
+                       "standoff": float(candidates.standoff), "layout": candidates.layout,
+                       "connecting": int(candidates.connecting)},
         "solver": {"method": settings.solver, "registration_threshold": threshold,
                    "target_coverage": float(settings.target_coverage), "normalizer": int(matrix.column_counts().max()
                                                                                          if matrix.n_cols else 0),
@@ -136,7 +137,7 @@ MAX_DEPTH = 64                   # arrays and objects inside each other, unknown
 MAX_FILE_BYTES = 256 * 2 ** 20   # a plan of 10,000 views and a million edges is under 60 MB
 FLOAT_MAX = sys.float_info.max
 VIEW_COST_MODES = ("unit", "distance", "given")
-TIMING_KEYS = ("total", "sampling", "candidates", "measurability", "covering")
+TIMING_KEYS = ("total", "sampling", "candidates", "measurability", "connecting", "covering")
 _PLAIN_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
@@ -400,6 +401,7 @@ def _check_blocks(doc):
     _field(c, "candidates", "method", _text)
     _field(c, "candidates", "standoff", _number, 0)
     _field(c, "candidates", "layout", _text, required=False)
+    _field(c, "candidates", "connecting", _whole, required=False)
 
     v = _block(doc, "solver")
     _field(v, "solver", "method", _text)

@@ -454,6 +454,40 @@ _M1, _M2, _M4, _H01 = (np.uint64(x) for x in (0x5555555555555555, 0x333333333333
                                               0x0101010101010101))
 
 
+def widest_reach(matrix: SparseBoolMatrix, label, weights):
+    """The component whose candidates measure the most weight, and the rows it measures.
+
+    Returns
+    -------
+    best : int, its label (the lowest on ties)
+    reached : (s,) bool, rows some candidate of it measures
+    reach : (n_labels,) float, the weight each component measures
+    """
+    n_labels = int(label.max()) + 1 if len(label) else 0
+    reach = np.zeros(max(n_labels, 1))
+    if n_labels <= 1:
+        reached = matrix.coverable()
+        reach[0] = float(weights[reached].sum())
+        return 0, reached, reach
+    entry_label = label[matrix.col_of_entry]
+    dtype = np.int16 if n_labels < 2 ** 15 else np.int64     # a 16-bit stable sort is a radix sort
+    order = np.argsort(entry_label.astype(dtype), kind="stable")
+    rows = matrix.indices[order]
+    bounds = np.searchsorted(entry_label[order], np.arange(n_labels + 1))
+    mark = np.zeros(matrix.n_rows, dtype=bool)
+    for c in range(n_labels):
+        run = rows[bounds[c]:bounds[c + 1]]
+        if len(run):
+            mark[run] = True
+            distinct = np.flatnonzero(mark) if 16 * len(run) > matrix.n_rows else np.unique(run)
+            reach[c] = float(weights[distinct].sum())
+            mark[run] = False
+    best = int(np.argmax(reach))
+    reached = np.zeros(matrix.n_rows, dtype=bool)
+    reached[rows[bounds[best]:bounds[best + 1]]] = True
+    return best, reached, reach
+
+
 def _popcount(x: np.ndarray) -> np.ndarray:
     """Bits set in each uint64 (the SWAR count), as uint64."""
     x = x - ((x >> np.uint64(1)) & _M1)

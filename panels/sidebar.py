@@ -99,6 +99,7 @@ class SCANPLANNER_PT_candidates(_Sidebar, bpy.types.Panel):
         layout.prop(s, "samples")
         layout.prop(s, "candidates")
         layout.prop(s, "candidate_method")
+        layout.prop(s, "connect_candidates")
         layout.prop(s, "seed")
         layout.prop(s, "backend")
 

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from ..errors import PlanCancelled
-from ..registration import RegistrationGraph, UnreachedRows, check_threshold
+from ..registration import RegistrationGraph, UnreachedRows, check_threshold, widest_reach
 from ..sparse import SparseBoolMatrix, gather_runs
 from .result import CoverResult, check_target
 
@@ -182,24 +182,7 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
 
 def _widest_component(matrix: SparseBoolMatrix, label, weights) -> int:
     """The component whose candidates together measure the most weight (lowest label on ties). O(nnz)."""
-    n_labels = int(label.max()) + 1 if len(label) else 0
-    if n_labels <= 1:
-        return 0
-    entry_label = label[matrix.col_of_entry]
-    dtype = np.int16 if n_labels < 2 ** 15 else np.int64     # a 16-bit stable sort is a radix sort
-    order = np.argsort(entry_label.astype(dtype), kind="stable")
-    rows = matrix.indices[order]
-    bounds = np.searchsorted(entry_label[order], np.arange(n_labels + 1))
-    reach = np.zeros(n_labels)
-    mark = np.zeros(matrix.n_rows, dtype=bool)
-    for c in range(n_labels):
-        run = rows[bounds[c]:bounds[c + 1]]
-        if len(run):
-            mark[run] = True
-            distinct = np.flatnonzero(mark) if 16 * len(run) > matrix.n_rows else np.unique(run)
-            reach[c] = float(weights[distinct].sum())
-            mark[run] = False
-    return int(np.argmax(reach))
+    return widest_reach(matrix, label, weights)[0]
 
 
 def _bridge(state: _State, frontier, graph: RegistrationGraph, poll=None):

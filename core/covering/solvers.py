@@ -28,17 +28,22 @@ FLOW_MAX_PAIRS = 100_000
 
 
 def solve(method: str, matrix: SparseBoolMatrix, weights, target_coverage=1.0, threshold=0.2,
-          progress=None, should_cancel=None, costs=None, time_limit=None, seed=0) -> CoverResult:
-    """Run a covering method by name (see SOLVERS); `time_limit` (s) applies to best and exact."""
+          progress=None, should_cancel=None, costs=None, time_limit=None, seed=0,
+          graph: RegistrationGraph | None = None) -> CoverResult:
+    """Run a covering method by name (see SOLVERS); `time_limit` (s) applies to best and exact.
+
+    `graph`: the matrix's registration graph at `threshold` when the caller has built it already.
+    """
     if method not in SOLVERS:
         raise PlanInputError(f"unknown solver '{method}' (choose from {', '.join(SOLVERS)})")
     if method == "greedy":
         return greedy(matrix, weights, target_coverage, progress, should_cancel, costs)
     if method == "registration-greedy":
-        return registration_greedy(matrix, weights, target_coverage, threshold, progress, should_cancel, costs)
+        return registration_greedy(matrix, weights, target_coverage, threshold, progress, should_cancel, costs,
+                                   graph=graph)
     time_limit = check_time_limit(10.0 if time_limit is None else time_limit)
     problem = _Problem(method, matrix, weights, check_target(target_coverage), check_threshold(threshold),
-                       costs, time_limit, seed, progress, should_cancel)
+                       costs, time_limit, seed, progress, should_cancel, graph)
     if problem.finished is not None:
         return problem.finished
     columns, bound, optimal = (solve_best if method == "best" else solve_exact)(problem)
@@ -56,14 +61,16 @@ class _Problem:
     """
 
     def __init__(self, method, matrix, weights, target, threshold, costs, time_limit, seed, progress,
-                 user_cancel):
+                 user_cancel, graph=None):
         self.t0 = time.perf_counter()
         self.matrix, self.weights, self.threshold, self.costs = matrix, weights, threshold, costs
         self.time_limit, self.seed = time_limit, seed
         self.user_cancel, self.report = user_cancel, progress
         self.method = method
         self.constrained = threshold > 0
-        self.graph = RegistrationGraph(matrix, threshold, should_cancel=self.should_cancel) \
+        if graph is not None and self.constrained:
+            graph.should_cancel = self.should_cancel
+        self.graph = (graph or RegistrationGraph(matrix, threshold, should_cancel=self.should_cancel)) \
             if self.constrained else None
         self.inst = CoverInstance(matrix, np.ones(matrix.n_cols) if costs is None else costs, weights, target)
         self.target, self.missed, self.finished = target, "", None
@@ -122,13 +129,15 @@ def solve_best(problem: _Problem):
     inst = problem.inst
     use_highs = exact_mod.highs_status()[0] and exact_mod.highs_fits(inst)
     lp = exact_mod.lp_bound(inst, time_limit=LP_SHARE * problem.time_limit) if use_highs else -np.inf
-    if not use_highs:
+    lp_done = np.isfinite(lp)
+    if not lp_done:
+        # No HiGHS, a model too large for it, or its LP cut short by the time share: the subgradient bound.
         lp = lagrangian_bound(problem)
     # The search's step count from the whole limit, not from what the LP left: the same plan every run.
     columns, bound = problem.run_best(problem.time_limit - problem.elapsed(), lp,
                                       search_budget(inst, problem.time_limit))
     bound = max(bound, lp)
-    if not use_highs and not inst.full:
+    if not lp_done and not inst.full:
         bound = max(bound, trivial_bound(inst))
     return columns, bound, False
 

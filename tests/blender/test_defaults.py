@@ -34,7 +34,7 @@ def test_sidebar_and_command_line_start_from_plan_settings(registered):
     commands = module(registered, "addon.commands")
     defaults = plan_defaults(pipeline)
     assert {"samples", "candidates", "solver", "registration_threshold", "target_coverage", "seed", "time_limit",
-            "view_cost", "cost_per_metre"} <= set(defaults)
+            "view_cost", "cost_per_metre", "connect_candidates"} <= set(defaults)
     default_sensor = sensors.preset(sensors.DEFAULT_PRESET["triangulation"])
 
     # The command line: `plan` without options plans with PlanSettings' defaults and the default preset.
@@ -46,7 +46,7 @@ def test_sidebar_and_command_line_start_from_plan_settings(registered):
     # The sidebar: the PropertyGroup's declared defaults, and what a new scene plans with.
     props = type(bpy.context.scene.scan_planner).bl_rna.properties
     for name in ("samples", "candidates", "solver", "registration_threshold", "target_coverage", "seed",
-                 "time_limit", "view_cost", "cost_per_metre"):
+                 "time_limit", "view_cost", "cost_per_metre", "connect_candidates"):
         assert same(props[name].default, defaults[name]), name
     bpy.ops.wm.read_factory_settings(use_empty=True)
     fresh = bpy.context.scene.scan_planner.to_plan_settings()
@@ -59,8 +59,9 @@ def test_sidebar_and_command_line_start_from_plan_settings(registered):
 
 
 # Other defaults, each valid and different from today's: what both front ends must follow.
-CHANGED = {"samples": 1234, "candidates": 567, "solver": "best", "registration_threshold": 0.35,
-           "target_coverage": 0.9, "seed": 7, "time_limit": 3.5, "view_cost": "distance", "cost_per_metre": 2.5}
+CHANGED = {"samples": 1234, "candidates": 567, "solver": "registration-greedy", "registration_threshold": 0.35,
+           "target_coverage": 0.9, "seed": 7, "time_limit": 7.5, "view_cost": "distance", "cost_per_metre": 2.5,
+           "connect_candidates": False}
 
 
 @pytest.fixture

@@ -61,3 +61,51 @@ def views(positions, directions, ups):
 def mesh_of(parts, name="test"):
     v, f = parts
     return TargetMesh.from_arrays(v, f, name=name)
+
+
+def hemisphere(radius, rings, segments, outward=True):
+    """The lower half (z <= 0) of a sphere about the origin, open at z = 0: (vertices, faces).
+
+    Vertices: the pole, then `rings` rings of `segments` vertices, the last on z = 0. Faces face away from
+    the centre when `outward`, towards it otherwise.
+    """
+    polar = np.linspace(0.0, np.pi / 2, rings + 1)[1:]              # from the pole (-z) to the equator
+    azimuth = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    s, a = np.meshgrid(np.sin(polar), azimuth, indexing="ij")
+    c = np.repeat(-np.cos(polar)[:, None], segments, axis=1)
+    ring = radius * np.stack([s * np.cos(a), s * np.sin(a), c], axis=-1).reshape(-1, 3)
+    v = np.concatenate([[[0.0, 0.0, -radius]], ring])
+    idx = 1 + np.arange(rings * segments).reshape(rings, segments)
+    nxt = np.roll(idx, -1, axis=1)
+    fan = np.column_stack([np.zeros(segments, int), nxt[0], idx[0]])
+    quads = [(idx[i, j], nxt[i, j], nxt[i + 1, j], idx[i + 1, j]) for i in range(rings - 1) for j in range(segments)]
+    f = np.concatenate([fan, np.array([t for q0, q1, q2, q3 in quads for t in ((q0, q2, q1), (q0, q3, q2))])])
+    tri = v[f]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    away = np.einsum("ij,ij->i", n, tri.mean(axis=1)) > 0
+    flip = away != outward
+    f[flip] = f[flip][:, ::-1]
+    return v, f
+
+
+def thin_bowl(radius=0.08, wall=0.004, rings=8, segments=24):
+    """A closed thin-walled bowl (a hemispherical shell open at the top, with its rim): (vertices, faces).
+
+    Views of its inside and of its outside share no surface but the thin rim, the case where the
+    candidates' registration graph falls apart into an inside and an outside.
+    """
+    vo, fo = hemisphere(radius, rings, segments, outward=True)
+    vi, fi = hemisphere(radius - wall, rings, segments, outward=False)
+    v, f = merge((vo, fo), (vi, fi))
+    # The rim: the outer and inner last rings joined by an annulus facing up (+z).
+    outer = 1 + (rings - 1) * segments + np.arange(segments)
+    inner = len(vo) + outer
+    rim = []
+    for j in range(segments):
+        k = (j + 1) % segments
+        rim += [(outer[j], outer[k], inner[k]), (outer[j], inner[k], inner[j])]
+    rim = np.array(rim)
+    tri = v[rim]
+    up = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2] > 0
+    rim[~up] = rim[~up][:, ::-1]
+    return v, np.concatenate([f, rim])
