@@ -6,26 +6,28 @@ no solver can cover that area: the candidates are missing, not the plan. On a
 thin-walled bowl, views of the inside and of the outside share no samples, so
 the two halves never register, whichever way the object lies.
 
-`connect(...)` adds views that look at the border between what the widest
-component measures (reached samples) and what only other components measure
-(left-out samples), evaluates them, keeps those that could join the two, and
-repeats while the widest component's reach grows:
+`connect(...)` adds views that look across the border between what the widest
+component measures (reached samples) and what it does not (left-out samples),
+evaluates them, keeps those that join it, and repeats while its reach grows:
 
-1. Left-out samples spread by farthest-point selection (at most `pairs`), each
-   paired with the nearest reached sample whose normal is within the sensor's
-   incidence limit of its own (so that one view can meet both within it), at
-   most the width of the largest footprint away.
-2. Per pair, views at the midpoint: the axis against the pair's mean normal
-   and tilted from it towards four sides, at a distance whose field of view
-   holds both samples, in the sensor's rolls (up from the pair's axis).
-3. Their columns of the measurability matrix. A view is kept when it measures
-   at least `need` reached samples (it can register with the component only
-   then) and some left-out sample, and measures no more than m_S samples: a
-   larger one would raise the contract's normalizer and so undo registrations
-   the plan relies on.
+1. Border samples: left-out samples (spread by farthest-point selection) that
+   lie nearest to a reached one, within the widest footprint, spread again.
+2. Views of each: object scale, aimed at the centroid of the samples within
+   the widest footprint (what one view can hold; over a bowl when the border
+   sample is on its rim), from directions spread over the sphere in the frame
+   of those samples' principal axes (turned anew each round), at the standoff
+   and halfway to the far range, in the sensor's rolls; tls, levelled tripods
+   on a spiral around the border sample at the grid's height, clear of the
+   surface. Positions inside solid geometry are dropped.
+3. Their columns of the measurability matrix. A view is kept when it registers
+   with a candidate of the widest component (exact overlap counts against the
+   matrix's rows) and with another component or measures left-out area, and
+   measures no more than m_S samples: a larger one would raise the contract's
+   normalizer and so undo registrations the plan relies on.
 
-Costs: per round one measurability evaluation of the new views (what the
-matrix costs per candidate), the pairing in O(pairs x samples), and one
+Costs per round: one measurability evaluation of the new views (about as many
+as the candidates), O(border x samples) for the border and the aims, the
+overlap counts of the new views (the sum of their rows' degrees), and one
 registration graph of the grown matrix.
 """
 
@@ -38,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import measurability
-from .candidates import ROLLS, Candidates, classify_points, fibonacci_sphere, rolled
+from .candidates import ROLLS, Candidates, classify_points, clear_of, fibonacci_sphere, rolled
 from .errors import PlanCancelled
 from .registration import RegistrationGraph, widest_reach
 from .sampling import farthest_point_indices
@@ -197,6 +199,23 @@ def views_at(aims, frames, sensor, directions: int, turn) -> Candidates:
     return Candidates(position, direction, up, "connecting", float(sensor.standoff))
 
 
+def tripod_views_at(aims, height: float, sensor, count: int, turn: float) -> Candidates:
+    """Levelled tripod positions around each aim: `count` per aim on a sunflower spiral of radius the
+    standoff, at `height`, turned by `turn` radians; looking at the aim, up the world's +Z (tls)."""
+    k = np.arange(count)
+    radius = float(sensor.standoff) * np.sqrt((k + 0.5) / count)
+    angle = turn + k * math.pi * (3.0 - math.sqrt(5.0))
+    ring = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(count)])
+    position = (aims[:, None, :] * [1.0, 1.0, 0.0] + ring[None]).reshape(-1, 3)
+    position[:, 2] = height
+    toward = np.repeat(aims, count, axis=0) - position
+    toward[:, 2] = 0.0
+    length = np.linalg.norm(toward, axis=1)
+    direction = np.where(length[:, None] > 1e-9, toward / np.maximum(length, 1e-12)[:, None], [1.0, 0.0, 0.0])
+    up = np.tile([0.0, 0.0, 1.0], (len(position), 1))
+    return Candidates(position, direction, up, "connecting", float(sensor.standoff))
+
+
 def _rotation(rng) -> np.ndarray:
     """A uniformly random rotation (3, 3) from a seeded generator."""
     q = rng.normal(size=4)
@@ -252,7 +271,7 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
     best, reached, _ = widest_reach(matrix, graph.labels, weights)
     report.reach_before = report.reach_after = float(weights[reached].sum()) / total
     views_per_round = max(512, len(candidates)) if views_per_round is None else int(views_per_round)
-    per_aim = MIN_DIRECTIONS * 2 * ROLLS[sensor.type]
+    per_aim = 16 if sensor.type == "tls" else MIN_DIRECTIONS * 2 * ROLLS[sensor.type]
     rng = np.random.default_rng(seed)
     tried = np.zeros(matrix.n_rows, dtype=bool)
     for round_ in range(MAX_ROUNDS):
@@ -261,7 +280,7 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
             break
         left_out = coverable & ~reached & ~tried
         if not left_out.any():
-            report.stopped = "no view aimed at the border registers with the widest component"
+            report.stopped = "every left-out sample near the border was tried"
             break
         if should_cancel is not None and should_cancel():
             raise PlanCancelled("connecting candidates cancelled")
@@ -270,13 +289,21 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
         border = border_points(samples, reached, left_out, sensor, max(1, views_per_round // per_aim), seed + round_)
         tried[border] = True
         if len(border) == 0:
-            report.stopped = "no left-out area lies within one footprint of the widest component's"
+            report.stopped = "no left-out area lies within one footprint of what the widest component measures"
             break
-        aims, frames = aim_points(samples, border, sensor, 0.125 * widest_footprint(sensor))
-        # The views a round can afford, shared by the distinct aims; a new turn of the directions each round.
-        directions = max(MIN_DIRECTIONS, views_per_round // (2 * ROLLS[sensor.type] * max(len(aims), 1)))
-        new = views_at(aims, frames, sensor, directions, _rotation(rng))
-        if mesh is not None and caster is not None:
+        if sensor.type == "tls":
+            # A tripod stands at the grid's height, clear of the surface, and sees all around.
+            aims = samples.points[border]
+            new = tripod_views_at(aims, float(np.median(candidates.position[:, 2])), sensor,
+                                  max(1, views_per_round // len(aims)), float(rng.uniform(0, 2 * math.pi)))
+            if mesh is not None:
+                new = _subset(new, clear_of(new.position, mesh, max(float(sensor.range[0]), 0.2)))
+        else:
+            aims, frames = aim_points(samples, border, sensor, 0.125 * widest_footprint(sensor))
+            # The views a round can afford, shared by the distinct aims; a new turn of the directions each round.
+            directions = max(MIN_DIRECTIONS, views_per_round // (2 * ROLLS[sensor.type] * max(len(aims), 1)))
+            new = views_at(aims, frames, sensor, directions, _rotation(rng))
+        if mesh is not None and caster is not None and len(new):
             _, solid = classify_points(mesh, caster, new.position)
             new = _subset(new, ~solid)
         report.rounds += 1
@@ -307,7 +334,7 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
             tried[:] = False          # the border moved: what failed before may join now
         report.reach_after = reach
     else:
-        report.stopped = f"{MAX_ROUNDS} rounds"
+        report.stopped = f"the {MAX_ROUNDS} rounds ran out"
     report.seconds = time.perf_counter() - t0
     return candidates, matrix, graph, report
 

@@ -201,9 +201,9 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     cover = covering.solve(settings.solver, matrix, samples.weights, settings.target_coverage,
                            settings.registration_threshold, progress=bar, should_cancel=should_cancel,
                            costs=costs, time_limit=settings.time_limit, seed=settings.seed, graph=graph)
-    if joined is not None and joined.added and not cover.target_met and cover.message:
-        cover.message += (f" (after {joined.added} connecting views added in {joined.rounds} rounds: "
-                          f"{joined.stopped})")
+    if joined is not None and joined.rounds and not cover.target_met and cover.message:
+        cover.message += (f"; {joined.evaluated} connecting views evaluated in {joined.rounds} rounds, "
+                          f"{joined.added} kept, did not close the gap ({joined.stopped})")
     sigma = registration.sigma_matrix(matrix, cover.selected)
     edges = registration.registration_edges(sigma, settings.registration_threshold)
     connected = registration.is_connected(len(cover.selected), edges)
