@@ -214,14 +214,38 @@ def fibonacci_sphere(count: int):
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
+def principal_frame(points, weights) -> np.ndarray:
+    """(3, 3) rows the principal axes of the weighted points (n, 3) about their centroid, the widest spread
+    first, each signed so that its third moment is >= 0, right-handed: a frame that turns with the points."""
+    centre = (weights[:, None] * points).sum(axis=0) / weights.sum()
+    d = points - centre
+    _, axes = np.linalg.eigh((weights[:, None] * d).T @ d)
+    axes = axes[:, ::-1].T.copy()
+    skew = ((d @ axes.T) ** 3 * weights[:, None]).sum(axis=0)
+    axes[skew < 0] *= -1.0
+    axes[2] = np.cross(axes[0], axes[1])
+    return axes
+
+
 def view_sphere(mesh: TargetMesh, sensor: Sensor, count: int) -> Candidates:
-    """Views on a sphere of radius (bounding radius + standoff) looking at the centre."""
-    centre = 0.5 * (mesh.bbox_min + mesh.bbox_max)
-    radius = 0.5 * mesh.diagonal + sensor.standoff
-    dirs = fibonacci_sphere(count)
-    position = centre + radius * dirs
-    direction = -dirs
-    return Candidates(position, direction, up_vectors(direction), "view-sphere", float(sensor.standoff))
+    """Views on a sphere of radius (bounding radius + standoff) looking at the area centroid.
+
+    Directions spread over the sphere in the target's principal frame, each in the sensor's rolls, so
+    that the views turn with the target; `count` views in all (tls: one roll, the world's up).
+    """
+    centres = mesh.vertices[mesh.faces].mean(axis=1)
+    centre = (mesh.face_areas[:, None] * centres).sum(axis=0) / mesh.area
+    radius = float(np.linalg.norm(mesh.vertices - centre, axis=1).max()) + sensor.standoff
+    frame = principal_frame(centres, mesh.face_areas)
+    rolls = ROLLS[sensor.type]
+    local = fibonacci_sphere(-(-count // rolls))
+    tangent = np.cross(local, np.eye(3)[np.argmin(np.abs(local), axis=1)])
+    tangent = (tangent / np.linalg.norm(tangent, axis=1)[:, None]) @ frame
+    dirs = local @ frame
+    position, direction, up = rolled(centre + radius * dirs, -dirs, tangent, rolls)
+    if sensor.type == "tls":
+        up = up_vectors(direction)
+    return Candidates(position[:count], direction[:count], up[:count], "view-sphere", float(sensor.standoff))
 
 
 # Rays shot from a grid point to tell free space, enclosed space and solid apart.

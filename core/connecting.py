@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import measurability
-from .candidates import ROLLS, Candidates, classify_points, clear_of, fibonacci_sphere, rolled
+from .candidates import ROLLS, Candidates, classify_points, clear_of, fibonacci_sphere, principal_frame, rolled
 from .errors import PlanCancelled
 from .registration import RegistrationGraph, widest_reach
 from .sampling import farthest_point_indices
@@ -167,14 +167,8 @@ def aim_points(samples, border, sensor, min_gap: float):
         centre = (wq[:, None] * q).sum(axis=0) / wq.sum()
         if any(np.linalg.norm(centre - a) < min_gap for a in aims):
             continue
-        d = q - centre
-        _, axes = np.linalg.eigh((wq[:, None] * d).T @ d)
-        axes = axes[:, ::-1].T                                  # rows, the widest spread first
-        skew = ((d @ axes.T) ** 3 * wq[:, None]).sum(axis=0)
-        axes[skew < 0] *= -1.0
-        axes[2] = np.cross(axes[0], axes[1])
         aims.append(centre)
-        frames.append(axes)
+        frames.append(principal_frame(q, wq))
     return np.array(aims).reshape(-1, 3), np.array(frames).reshape(-1, 3, 3)
 
 

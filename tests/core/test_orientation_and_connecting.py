@@ -14,7 +14,7 @@ from core.mesh import TargetMesh
 from core.raycast import make_caster
 from core.sampling import sample_surface
 from core.sensors import preset
-from helpers import thin_bowl
+from helpers import box, merge, thin_bowl
 from optional_packages import needs_embree
 
 
@@ -60,12 +60,20 @@ def test_footprint_tangent_follows_a_cylinders_axis():
     assert np.abs(tangent[:, 0]).min() > 0.95
 
 
+def blocks(turn=np.eye(3)):
+    """Three boxes, lopsided along every axis: its principal frame is well defined."""
+    v, f = merge(box((0, 0, 0), (0.3, 0.1, 0.05)), box((0, 0, 0.05), (0.1, 0.1, 0.15)),
+                 box((0.2, 0.1, 0), (0.3, 0.16, 0.05)))
+    return TargetMesh.from_arrays(v @ turn.T, f, name="blocks")
+
+
 @pytest.mark.parametrize("seed", [1, 2])
-def test_a_turned_object_gets_the_turned_candidates(seed):
+@pytest.mark.parametrize("method, shape", [("normal-offset", bowl), ("view-sphere", blocks)])
+def test_a_turned_object_gets_the_turned_candidates(seed, method, shape):
     sensor = preset("desktop-triangulation")
     turn = rotation(seed)
-    upright = generate("normal-offset", bowl(), sensor, 200, seed=0)
-    turned = generate("normal-offset", bowl(turn), sensor, 200, seed=0)
+    upright = generate(method, shape(), sensor, 200, seed=0)
+    turned = generate(method, shape(turn), sensor, 200, seed=0)
     expected = type(upright)(upright.position @ turn.T, upright.direction @ turn.T, upright.up @ turn.T,
                              upright.method, upright.standoff)
     np.testing.assert_allclose(as_rows(turned, 6), as_rows(expected, 6), atol=2e-6)
