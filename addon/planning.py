@@ -50,6 +50,7 @@ def record(doc, bpy_scene):
     settings.area_coverable = cov["area_fraction_coverable"]
     settings.area_covered = cov["area_fraction_covered"]
     settings.connected = doc["registration"]["connected"]
+    settings.connecting_added = int(doc["candidates"].get("connecting", 0))
     settings.seconds = doc["timing"].get("total", 0.0)
     settings.summary = summary_line(doc)
 

@@ -149,6 +149,8 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     area_coverable: FloatProperty(name="Coverable", subtype="FACTOR")
     area_covered: FloatProperty(name="Covered", subtype="FACTOR")
     connected: BoolProperty(name="Registration Connected")
+    connecting_added: IntProperty(name="Connecting Views", description="Views added between the components of "
+                                  "the candidates' registration graph in the last plan")
     seconds: FloatProperty(name="Time", unit="TIME_ABSOLUTE", subtype="TIME_ABSOLUTE")
     show_frustums: BoolProperty(name="Frustums", default=True, update=_visibility_changed,
                                 description="Show the scanners")

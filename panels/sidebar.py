@@ -147,6 +147,8 @@ class SCANPLANNER_PT_results(_Sidebar, bpy.types.Panel):
         col.label(text=f"Coverable {100 * s.area_coverable:.1f}%, covered {100 * s.area_covered:.1f}% of the area")
         col.label(text="Registration graph connected" if s.connected else "Registration graph NOT connected",
                   icon="LINKED" if s.connected else "UNLINKED")
+        if s.connecting_added:
+            col.label(text=f"{s.connecting_added} connecting views added", icon="ADD")
         col.label(text=f"{s.seconds:.2f} s")
         layout.template_list("SCANPLANNER_UL_views", "", s, "views", s, "active_view", rows=5)
         row = layout.row(align=True)
