@@ -396,6 +396,11 @@ def summary(result):
                         f"views ({rounds} round{'s' if rounds != 1 else ''}; the widest registration component "
                         f"measures {100 * joined['reach_before']:.1f}% -> {100 * joined['reach_after']:.1f}% of the "
                         f"coverable area)")
+    # What cleaning the target found (welded seams, flipped faces, open borders, sheets): only when anything was.
+    findings = getattr(result.mesh, "findings", None)
+    found = findings.lines() if findings is not None else []
+    if found:
+        lines.insert(1, "mesh        " + ", ".join(found))
     if not d["solver"]["target_met"]:
         lines.append(f"target coverage not met: {d['solver']['message']}")
     hint = planning.coverage_hint(d)

@@ -82,16 +82,17 @@ def find_object(name):
     return ob
 
 
-def world_triangles(objects, depsgraph=None):
+def world_triangles(objects, depsgraph=None, with_objects=False):
     """World-space triangles of the evaluated objects (modifiers applied), concatenated.
 
     Returns
     -------
     vertices : (n, 3) float64
     faces : (m, 3) int64
+    face_objects : (m,) int64, with `with_objects`: the position in `objects` of each face's object
     """
     depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
-    verts, faces, offset = [], [], 0
+    verts, faces, owner, offset = [], [], [], 0
     for ob in objects:
         if ob.type != "MESH":
             raise PlanInputError(f"object '{ob.name}' is {kind_of(ob)}, not a mesh")
@@ -109,13 +110,20 @@ def world_triangles(objects, depsgraph=None):
         mw = np.array(ob.matrix_world, dtype=np.float64)
         verts.append(co @ mw[:3, :3].T + mw[:3, 3])
         faces.append(tri.reshape(-1, 3) + offset)
+        owner.append(np.full(len(tri) // 3, len(owner), dtype=np.int64))
         offset += len(co)
+    if with_objects:
+        return np.concatenate(verts), np.concatenate(faces), np.concatenate(owner)
     return np.concatenate(verts), np.concatenate(faces)
 
 
 def target_mesh(objects, name, source=""):
-    """A validated TargetMesh of the objects; the message names the object when it has no faces."""
-    vertices, faces = world_triangles(objects)
+    """A validated, cleaned TargetMesh of the objects (`core.mesh_check`): it knows how many objects its
+    triangles came from and which, so that a message can name the object at fault."""
+    vertices, faces, face_objects = world_triangles(objects, with_objects=True)
     if len(faces) == 0:
+        if len(objects) == 1 and objects[0].name != name:
+            raise PlanInputError(f"mesh '{name}' has no faces (object '{objects[0].name}')")
         raise PlanInputError(f"mesh '{name}' has no faces")
-    return TargetMesh.from_arrays(vertices, faces, name=name, source=source)
+    return TargetMesh.from_arrays(vertices, faces, name=name, source=source, objects=len(objects),
+                                  face_objects=face_objects, object_names=[ob.name for ob in objects])

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
+from .geometry import nearest_triangle_distance
 from .mesh import TargetMesh
 from .sampling import NeighbourCells, farthest_point_indices, sample_surface
 from .sensors import Sensor
@@ -68,8 +69,13 @@ def up_vectors(direction):
 ROLLS = {"triangulation": 4, "camera": 2, "tls": 1}
 
 
+# Neighbours facing the other way (the back of a sheet, the far side of a thin part) are not the same surface.
+OPPOSITE = -0.9
+
+
 def _footprint_sums(points, normals, weights, radius, chunk, should_cancel, progress):
-    """Per sample, over the samples within `radius`: sum of w n (3), of w (1), of w d (3), of w d d^T (6).
+    """Per sample, over the samples within `radius` whose normal is not opposite its own (n_i . n_j >
+    OPPOSITE): sum of w n (3), of w (1), of w d (3), of w d d^T (6).
 
     d = p_j - p_i is measured from each sample itself. Only the pairs in neighbouring cells of side
     `radius` are measured; when the footprint is so wide that they are most pairs anyway, dense blocks of
@@ -92,7 +98,8 @@ def _footprint_sums(points, normals, weights, radius, chunk, should_cancel, prog
             if progress is not None:
                 progress(s / n, "footprint normals")
             d = centred[s:s + step, None, :] - centred[None]
-            near = (np.einsum("ijk,ijk->ij", d, d) <= radius * radius).astype(np.float64)
+            near = ((np.einsum("ijk,ijk->ij", d, d) <= radius * radius)
+                    & (normals[s:s + step] @ normals.T > OPPOSITE)).astype(np.float64)
             acc = near @ feats
             c = centred[s:s + step]
             w, m1 = acc[:, 3], acc[:, 4:7]           # sum w, sum w q  (q about the centroid)
@@ -105,7 +112,7 @@ def _footprint_sums(points, normals, weights, radius, chunk, should_cancel, prog
             if should_cancel is not None and should_cancel():
                 raise PlanCancelled("candidates cancelled")
             d = points[j] - points[i]
-            w = weights[j]
+            w = weights[j] * (np.einsum("ij,ij->i", normals[i], normals[j]) > OPPOSITE)
             cols = [w * normals[j, 0], w * normals[j, 1], w * normals[j, 2], w, w * d[:, 0], w * d[:, 1], w * d[:, 2]]
             cols += [w * d[:, a] * d[:, b] for a, b in pairs_upper]
             for k, col in enumerate(cols):
@@ -275,31 +282,9 @@ def classify_points(mesh: TargetMesh, caster, points):
     return front / k, back > k // 2
 
 
-def point_triangle_distance(points, tri, normals, chunk: int = 2_000_000):
-    """(n,) exact distance from each of `points` (n, 3) to the nearest of triangles `tri` (m, 3, 3)."""
-    a = tri[:, 0]
-    edges = [(tri[:, i], tri[:, (i + 1) % 3]) for i in range(3)]
-    out = np.empty(len(points))
-    step = max(1, chunk // max(len(tri), 1))
-    for s in range(0, len(points), step):
-        p = points[s:s + step, None, :]                       # (k, 1, 3) against (m, 3)
-        plane = np.einsum("kmj,mj->km", p - a, normals)
-        foot = p - plane[..., None] * normals
-        inside = np.ones(plane.shape, dtype=bool)
-        best = np.full(plane.shape, np.inf)
-        for e0, e1 in edges:
-            edge = e1 - e0
-            inside &= np.einsum("kmj,mj->km", np.cross(edge, foot - e0), normals) >= 0
-            t = np.clip(np.einsum("kmj,mj->km", p - e0, edge) / np.einsum("mj,mj->m", edge, edge), 0.0, 1.0)
-            closest = e0 + t[..., None] * edge
-            best = np.minimum(best, np.linalg.norm(p - closest, axis=2))
-        out[s:s + step] = np.where(inside, np.abs(plane), best).min(axis=1)
-    return out
-
-
 def distance_to_mesh(points, mesh: TargetMesh):
     """(n,) exact distance from each of `points` (n, 3) to the mesh (every triangle; small meshes)."""
-    return point_triangle_distance(points, mesh.vertices[mesh.faces], mesh.face_normals)
+    return nearest_triangle_distance(points, mesh.vertices[mesh.faces])
 
 
 def clear_of(points, mesh: TargetMesh, clearance: float):
@@ -315,8 +300,7 @@ def clear_of(points, mesh: TargetMesh, clearance: float):
     out = ~np.all((points >= lo) & (points <= hi), axis=1)          # outside the grown box: clear
     for i in np.flatnonzero(~out):
         near = np.linalg.norm(centre - points[i], axis=1) - radius < clearance
-        out[i] = not near.any() or point_triangle_distance(points[i:i + 1], tri[near],
-                                                           mesh.face_normals[near])[0] >= clearance
+        out[i] = not near.any() or nearest_triangle_distance(points[i:i + 1], tri[near])[0] >= clearance
     return out
 
 

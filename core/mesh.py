@@ -2,7 +2,10 @@
 
 `TargetMesh.from_arrays` checks what a planner needs of a mesh (finite
 coordinates, integer triangle indices in range, at least one face of non-zero
-area), drops degenerate faces and counts them.
+area), drops degenerate faces and counts them, then cleans what real files hold
+(`core.mesh_check`): duplicate vertices welded, collapsed and repeated faces
+dropped, faces turned to agree with their neighbours, sheets marked two-sided;
+what it found is `mesh.findings`.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import PlanInputError
+from .mesh_check import MeshFindings, check_mesh
 
 
 @dataclass(frozen=True)
@@ -26,6 +30,10 @@ class TargetMesh:
         What the user calls the target and where it came from.
     degenerate_dropped : int
         Faces removed because their area was (numerically) zero.
+    two_sided : (m,) bool
+        Faces of sheets (open pieces whose both sides are surface: a plane, a leaf); all False when not given.
+    findings : MeshFindings or None
+        What `from_arrays` found and cleaned (None for a mesh built directly).
     """
 
     vertices: np.ndarray
@@ -33,6 +41,8 @@ class TargetMesh:
     name: str = "target"
     source: str = ""
     degenerate_dropped: int = 0
+    two_sided: np.ndarray | None = field(default=None, repr=False)
+    findings: MeshFindings | None = field(default=None, repr=False)
     face_areas: np.ndarray = field(init=False, repr=False)
     face_normals: np.ndarray = field(init=False, repr=False)
 
@@ -42,15 +52,21 @@ class TargetMesh:
         norm = np.linalg.norm(cross, axis=1)
         object.__setattr__(self, "face_areas", 0.5 * norm)
         object.__setattr__(self, "face_normals", cross / norm[:, None])
+        if self.two_sided is None:
+            object.__setattr__(self, "two_sided", np.zeros(len(self.faces), dtype=bool))
 
     @classmethod
-    def from_arrays(cls, vertices, faces, name="target", source="") -> "TargetMesh":
-        """Validate and build a mesh.
+    def from_arrays(cls, vertices, faces, name="target", source="", objects=1, face_objects=None,
+                    object_names=None) -> "TargetMesh":
+        """Validate, clean (`core.mesh_check.check_mesh`) and build a mesh.
 
         Parameters
         ----------
         vertices : (n, 3) array_like of float
         faces : (m, 3) array_like of int
+        objects : int, how many objects the triangles came from
+        face_objects : (m,) array_like of int or None, the object of each face, an index into `object_names`
+        object_names : sequence of str or None, for messages that name an object
         """
         label = f"mesh '{name}'"
         v = np.asarray(vertices, dtype=np.float64)
@@ -73,16 +89,25 @@ class TargetMesh:
                 f"{label}: face indices must lie in [0, {len(v) - 1}], found {int(f.min())}..{int(f.max())}")
         tri = v[f]
         area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-        extent = float(np.linalg.norm(v[f.ravel()].max(axis=0) - v[f.ravel()].min(axis=0)))
+        corners = tri.reshape(-1, 3)
+        extent = float(np.linalg.norm(corners.max(axis=0) - corners.min(axis=0)))
         # An area below this is rounding noise relative to the mesh's own size.
         keep = area2 > max(extent * extent * 1e-14, np.finfo(np.float64).tiny)
         dropped = int(len(f) - np.count_nonzero(keep))
         if not keep.any():
             raise PlanInputError(f"{label}: all {len(f)} faces are degenerate (zero area)")
-        # Keep only the vertices faces use, so that the vertices' bounding box (and the visibility
+        if face_objects is not None:
+            face_objects = np.asarray(face_objects)
+            if face_objects.shape != (len(f),):
+                raise PlanInputError(f"{label}: face_objects must give one object per face ({len(f)}), "
+                                     f"got shape {face_objects.shape}")
+            face_objects = face_objects[keep]
+        # Only the vertices faces use are kept, so that the vertices' bounding box (and the visibility
         # tolerance derived from it) is the same whether one reads the vertices or the faces.
-        used, f = np.unique(f[keep], return_inverse=True)
-        return cls(v[used], f.reshape(-1, 3), name=name, source=source, degenerate_dropped=dropped)
+        checked = check_mesh(v, f[keep], objects=objects, face_objects=face_objects, object_names=object_names,
+                             label=label, degenerate=dropped)
+        return cls(checked.vertices, checked.faces, name=name, source=source, degenerate_dropped=dropped,
+                   two_sided=checked.two_sided, findings=checked.findings)
 
     @property
     def area(self) -> float:

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import budget as budget_mod
 from . import candidates as candidates_mod
-from . import connecting, covering, measurability, plan, registration, sampling, sparse
+from . import connecting, covering, measurability, mesh_check, plan, registration, sampling, sparse
 from .errors import PlanInputError
 from .mesh import TargetMesh
 from .sensors import Sensor
@@ -161,6 +161,7 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     settings.validated()
     if not (math.isfinite(scale) and scale > 0):
         raise PlanInputError(f"scale must be a positive number, got {scale}")
+    mesh_check.check_orientation(mesh, settings.sensor)
     budget = budget_mod.check(mesh, settings, caster) if budget is None else budget
     sensor = settings.sensor
     bar = _Progress(progress)
@@ -222,4 +223,6 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
                                "registration_graph": dict(cover.graph), "memory": budget.to_json()}
     if joined is not None:
         document["diagnostics"]["connecting"] = joined.to_json()
+    if mesh.findings is not None:
+        document["diagnostics"]["mesh"] = mesh.findings.to_json()
     return PlanResult(mesh, samples, cands, matrix, cover, sigma, edges, connected, timing, document, backend)

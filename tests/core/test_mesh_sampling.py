@@ -62,11 +62,11 @@ def _min_neighbour_distance(points):
 
 
 def test_samples_are_well_spread_compared_with_plain_random():
-    mesh = TargetMesh.from_arrays(*SQUARE)
+    mesh = TargetMesh.from_arrays(*SQUARE)          # a sheet: sampled on both sides, each side spread alone
     n = 400
     s = sample_surface(mesh, n, seed=1)
-    spacing = np.sqrt(mesh.area / n)
-    spread = _min_neighbour_distance(s.points)
+    spacing = np.sqrt(2 * mesh.area / n)
+    spread = np.concatenate([_min_neighbour_distance(s.points[s.back == side]) for side in (False, True)])
     plain, _ = uniform_points(mesh, n, np.random.default_rng(1))
     random_spread = _min_neighbour_distance(plain)
     assert spread.min() > 0.6 * spacing            # Poisson-disk-like: no two samples close together

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from core.candidates import footprint_normals
+from core.candidates import OPPOSITE, footprint_normals
 from core.sampling import NeighbourCells
 
 
@@ -35,6 +35,7 @@ def test_footprint_normals_equal_the_weighted_mean_over_all_pairs(radius):
     normals /= np.linalg.norm(normals, axis=1)[:, None]
     weights = rng.random(900)
     near = ((points[:, None] - points[None]) ** 2).sum(-1) <= radius * radius
+    near &= normals @ normals.T > OPPOSITE              # the back of a sheet is not the same surface
     expected = (near * weights[None]) @ normals
     expected /= np.linalg.norm(expected, axis=1)[:, None]
     np.testing.assert_allclose(footprint_normals(points, normals, weights, radius), expected, atol=1e-12)

@@ -125,7 +125,7 @@ def test_the_bowl_plans_alike_whichever_way_it_lies():
 
 def test_connecting_views_with_numpy_alone():
     # Without Embree the same: the numpy caster on a coarser bowl.
-    result = plan(TargetMesh.from_arrays(*thin_bowl(rings=3, segments=10)), backend="numpy")
+    result = plan(TargetMesh.from_arrays(*thin_bowl(rings=4, segments=12)), backend="numpy")
     assert result.document["diagnostics"]["connecting"]["added"] > 0
     assert result.cover.target_met and result.document["registration"]["connected"]
 
