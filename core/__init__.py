@@ -3,13 +3,16 @@
 Modules, in pipeline order:
 
 - `mesh`           validated target triangles
-- `sampling`       area-weighted, well-spread surface samples
+- `mesh_check`     real meshes cleaned (welds, flips, duplicates) and what was found; sheets marked two-sided
+- `geometry`       exact point-triangle distances
+- `sampling`       area-weighted, well-spread surface samples (a sheet on both sides)
 - `sensors`        the three sensor models of the contract and their presets
-- `candidates`     generalized viewpoints (normal offset, view sphere, tripod grid)
+- `candidates`     generalized viewpoints (normal offset, view sphere, tripod grid), rolled from the surface
 - `raycast`        ray-caster interface; numpy and Embree backends
 - `sparse`         the sparse boolean matrix (by column) and the run gather
 - `measurability`  the measurability matrix with patch culling
 - `registration`   cross-correlation sigma and the registration graph
+- `connecting`     views added between the components of the candidates' registration graph
 - `covering/`      the covering solvers by name: greedy, registration-greedy, best, exact (its own index)
 - `plan`           the plan and its view-plan JSON (version 1)
 - `budget`         the peak memory of a run, estimated and checked before it starts
