@@ -11,8 +11,9 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
    range, field of view, incidence (and, for triangulation, from the camera),
    density. `pair_constraints` is the one implementation of the contract's
    cheap tests.
-3. Visibility rays for the survivors only (laser first; the triangulation
-   camera only for pairs the laser sees).
+3. Visibility rays for the survivors only (laser first, one ray per distinct
+   (position, sample) of a chunk: the rolls of a position share it; the
+   triangulation camera only for pairs the laser sees).
 
 No dense views x samples float array is ever built.
 """
@@ -208,6 +209,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     o, a, u = candidates.position, candidates.direction, candidates.up
     s, v = len(p), len(o)
     patches = build_patches(p, n, samples.weights)
+    position_id = np.unique(o, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
     P = len(patches.start)
     block = max(1, block_entries // max(P, 1))
     stats = dict(samples=s, candidates=v, patches=P, pairs_total=s * v, pairs_after_culling=0,
@@ -243,8 +245,10 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
-            free = segments_free(caster, o[view], p[row], eps)
-            stats["rays_cast"] += len(row)
+            # Views at one position (the rolls of a normal-offset position) share their laser's segments.
+            seg, first, back = np.unique(position_id[view] * s + row, return_index=True, return_inverse=True)
+            free = segments_free(caster, o[view[first]], p[row[first]], eps)[back.reshape(-1)]
+            stats["rays_cast"] += len(seg)
             if two_emitters:
                 view, row = view[free], row[free]
                 free = segments_free(caster, camera_positions(sensor, o[view], a[view], u[view]), p[row], eps)
