@@ -40,6 +40,13 @@ def planar_patch(width=0.175, depth_ratio=0.04, n=40):
 
 
 def load_obj(path):
+    """The OBJ file as a TargetMesh (named after the file)."""
+    verts, faces = read_obj(path)
+    return TargetMesh.from_arrays(verts, faces, name=os.path.basename(path))
+
+
+def read_obj(path):
+    """(vertices (n, 3), faces (m, 3)) of an OBJ file's v and f records (polygons fanned into triangles)."""
     verts, faces = [], []
     with open(path) as fh:
         for line in fh:
@@ -49,7 +56,7 @@ def load_obj(path):
             elif parts and parts[0] == "f":
                 idx = [int(p.split("/")[0]) - 1 for p in parts[1:]]
                 faces += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]
-    return TargetMesh.from_arrays(verts, faces, name=os.path.basename(path))
+    return np.array(verts, dtype=np.float64), np.array(faces, dtype=np.int64)
 
 
 def main(argv=None):

@@ -36,6 +36,7 @@ for _p in (ROOT, HERE):
 
 from core import covering, pipeline, raycast, registration, sensors  # noqa: E402
 from core.mesh import TargetMesh  # noqa: E402
+from nbv_vs_threshold import read_obj  # noqa: E402
 
 MESHES = {            # name: file in meshes/ (None: Blender's Suzanne), scale (None: to SCALE_DIAGONAL)
     "suzanne": (None, 0.1),
@@ -62,20 +63,6 @@ def suzanne():
     return co.reshape(-1, 3), tri.reshape(-1, 3)
 
 
-def read_mesh(path):
-    """(vertices, faces) of an OBJ file's v and f records (the data's OBJ files hold only those)."""
-    verts, faces = [], []
-    with open(path) as fh:
-        for line in fh:
-            parts = line.split()
-            if parts and parts[0] == "v":
-                verts.append([float(c) for c in parts[1:4]])
-            elif parts and parts[0] == "f":
-                idx = [int(p.split("/")[0]) - 1 for p in parts[1:]]
-                faces += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]
-    return np.array(verts), np.array(faces)
-
-
 def load(name, data):
     file, scale = MESHES[name]
     if file is None:
@@ -84,7 +71,7 @@ def load(name, data):
         path = os.path.join(data, "meshes", file)
         if not os.path.exists(path):
             raise SystemExit(f"benchmark data not found: {path} (pass --data)")
-        v, f = read_mesh(path)
+        v, f = read_obj(path)
     if scale is None:
         scale = SCALE_DIAGONAL / float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
     return v * scale, f
