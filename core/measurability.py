@@ -7,6 +7,11 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
    normal direction), each with a bounding sphere and a normal cone. Every
    (view, patch) pair is tested conservatively against range, field of view,
    incidence and density, vectorized over blocks of views x patches.
+1b. With the mesh given: each distinct (position, patch) block that survives
+   gets one probe ray to the patch centre; a block behind the planar polygon
+   the probe hits, crossed by the whole shaft, is dropped (core/occlusion.py:
+   an exact proof). Probing stops when fewer than one probe in
+   PROBE_PAYS_PER proves anything after PROBE_TRIAL of them.
 2. Exact tests on the (view, sample) pairs of surviving patches, in chunks:
    range, field of view, incidence (and, for triangulation, from the camera),
    density. `pair_constraints` is the one implementation of the contract's
@@ -28,10 +33,17 @@ import numpy as np
 
 from .candidates import Candidates
 from .errors import PlanCancelled
+from . import occlusion
 from .raycast import segments_free
 from .sampling import SurfaceSamples
 from .sensors import Sensor
 from .sparse import SparseBoolMatrix
+
+
+# Occlusion probes (core/occlusion.py): after PROBE_TRIAL of them, they go on only while at least one in
+# PROBE_PAYS_PER proves its block hidden: a proof saves a patch's rays (~32), a probe costs one.
+PROBE_TRIAL = 20_000
+PROBE_PAYS_PER = 16
 
 
 def _dot(a, b):
@@ -188,7 +200,8 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
 
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
-            block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None) -> SparseBoolMatrix:
+            block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
+            mesh=None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -203,18 +216,26 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     should_cancel : callable() -> bool or None; True raises PlanCancelled
     check_pairs : callable(found, views_done, views) or None, called after each chunk with the measurable
         pairs found so far; it raises to stop a matrix that grows past the memory (core/budget.py)
+    mesh : TargetMesh whose triangles `caster` casts against, or None; with it, (position, patch) blocks
+        behind one planar occluder are proven hidden by one probe ray each (core/occlusion.py)
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
     o, a, u = candidates.position, candidates.direction, candidates.up
     s, v = len(p), len(o)
     patches = build_patches(p, n, samples.weights)
-    position_id = np.unique(o, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+    positions, position_id = np.unique(o, axis=0, return_inverse=True)
+    position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
+    occluders = occlusion.Occluders.of(mesh) if mesh is not None else None
+    # Per (position, patch): 0 not probed yet, 1 proven hidden, 2 not proven (left to the rays).
+    block_state = np.zeros((len(positions), P), dtype=np.int8) if occluders is not None else None
+    cell_radius = float(sensor.baseline) if sensor.type == "triangulation" else 0.0
     block = max(1, block_entries // max(P, 1))
     stats = dict(samples=s, candidates=v, patches=P, pairs_total=s * v, pairs_after_culling=0,
-                 pairs_after_tests=0, rays_cast=0, pairs_measurable=0,
-                 seconds_culling=0.0, seconds_tests=0.0, seconds_visibility=0.0)
+                 pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,
+                 pairs_hidden=0, seconds_culling=0.0, seconds_occlusion=0.0, seconds_tests=0.0,
+                 seconds_visibility=0.0)
     rows_out, cols_out = [], []
     found = 0
     two_emitters = sensor.type == "triangulation"
@@ -226,9 +247,28 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         keep = cull_patches(sensor, patches, o[v0:v1], a[v0:v1], u[v0:v1], margin)
         vi, pi = np.nonzero(keep)
         vi += v0
+        stats["seconds_culling"] += time.perf_counter() - t
+        if block_state is not None and stats["probes_cast"] >= PROBE_TRIAL and \
+                stats["blocks_hidden"] * PROBE_PAYS_PER < stats["probes_cast"]:
+            block_state = None          # probes that seldom prove anything cost more rays than they save
+        if block_state is not None and len(vi):
+            t = time.perf_counter()
+            pos = position_id[vi]
+            fresh = block_state[pos, pi] == 0
+            if fresh.any():
+                key = np.unique(pos[fresh] * P + pi[fresh])
+                bp, bq = key // P, key % P
+                hidden = occlusion.hidden_blocks(occluders, caster, positions[bp], np.full(len(key), cell_radius),
+                                                 patches.centre[bq], patches.radius[bq], eps)
+                block_state[bp, bq] = np.where(hidden, 1, 2)
+                stats["probes_cast"] += len(key)
+                stats["blocks_hidden"] += int(hidden.sum())
+            behind = block_state[pos, pi] == 1
+            stats["pairs_hidden"] += int(patches.size[pi[behind]].sum())
+            vi, pi = vi[~behind], pi[~behind]
+            stats["seconds_occlusion"] += time.perf_counter() - t
         sizes = patches.size[pi]
         stats["pairs_after_culling"] += int(sizes.sum())
-        stats["seconds_culling"] += time.perf_counter() - t
         ends = np.cumsum(sizes)
         first = 0
         while first < len(pi):
@@ -268,6 +308,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                 progress(done / v, f"{int(done)}/{v} views")
         if progress is not None:
             progress(v1 / v, f"{v1}/{v} views")
+    stats["rays_cast"] += stats["probes_cast"]
     rows = np.concatenate(rows_out) if rows_out else np.zeros(0, dtype=np.int64)
     cols = np.concatenate(cols_out) if cols_out else np.zeros(0, dtype=np.int64)
     stats["pairs_measurable"] = len(rows)

@@ -6,10 +6,12 @@ import pytest
 from core import measurability
 from core.candidates import generate
 from core.mesh import TargetMesh
-from core.raycast import NumpyRayCaster, segments_free
+from core.measurability import compute
+from core.raycast import NumpyRayCaster, make_caster, segments_free
 from core.sampling import sample_surface
 from core.sensors import preset
 from helpers import box, merge
+from optional_packages import CORE_BACKENDS
 from reference import moller_trumbore_first_hit, reference_matrix
 
 
@@ -86,3 +88,31 @@ def test_matrix_memory_stays_bounded_for_many_pairs():
     # 9 M pairs: a dense float64 views x samples x 3 array alone would be 216 MB.
     assert m.stats["pairs_total"] == 9_000_000
     assert peak < 150e6, f"peak {peak / 1e6:.0f} MB"
+
+
+def two_rooms_behind_a_wall():
+    """A 12 x 4 x 3 m room split by a solid wall: scanners on one side see nothing of the other."""
+    room = box((-6, -2, 0), (6, 2, 3), inward=True)
+    wall = box((-0.1, -2, 0), (0.1, 2, 3))
+    return TargetMesh.from_arrays(*merge(room, wall), name="two rooms")
+
+
+@pytest.mark.parametrize("backend", CORE_BACKENDS)
+def test_blocks_proven_hidden_behind_a_wall_leave_the_matrix_unchanged(backend):
+    mesh = two_rooms_behind_a_wall()
+    sensor = preset("phase-shift-tls")
+    samples = sample_surface(mesh, 1500, seed=0)
+    caster = make_caster(backend, mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 40, seed=0, caster=caster)
+    plain = compute(samples, cands, sensor, caster, mesh.epsilon)
+    probed = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    np.testing.assert_array_equal(probed.indptr, plain.indptr)
+    np.testing.assert_array_equal(probed.indices, plain.indices)
+    assert probed.stats["blocks_hidden"] > 0 and probed.stats["pairs_hidden"] > 0
+    # What was proven hidden took one probe a block instead of a ray a sample.
+    assert probed.stats["rays_cast"] < plain.stats["rays_cast"]
+    # Nothing across the wall is measurable: every pair joins a scanner and a sample on the same side.
+    side_view = np.sign(cands.position[:, 0])[probed.col_of_entry]
+    side_sample = np.sign(samples.points[probed.indices, 0])
+    across = side_view * side_sample < 0
+    assert not across.any()
