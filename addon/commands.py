@@ -20,6 +20,7 @@ import numpy as np
 from ..core.candidates import METHODS as CANDIDATE_METHODS
 from ..core.covering import SOLVERS
 from ..core.errors import PlanCancelled, PlanInputError
+from ..core.feasible import check_heights
 from ..core.pipeline import VIEW_COSTS, PlanSettings, plan_scan
 from ..core.plan import save_document
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, preset
@@ -33,6 +34,13 @@ PROG = "scan-planner"
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         raise PlanInputError(message)
+
+
+class _AppendTuple(argparse.Action):
+    """A repeatable option collected in a tuple (its default, (), is PlanSettings')."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, tuple(getattr(namespace, self.dest, None) or ()) + (values,))
 
 
 def build_parser():
@@ -60,6 +68,19 @@ def build_parser():
                    help="candidate views (default %(default)s)")
     p.add_argument("--candidate-method", choices=CANDIDATE_METHODS, default=PLAN["candidate_method"],
                    help="candidate generation (default: normal-offset, tripod-grid for tls)")
+    heights = PLAN["tripod_heights"]
+    p.add_argument("--tripod-heights", type=float, nargs=2, metavar=("MIN", "MAX"), default=heights,
+                   help=f"tripod-grid (tls): scanner heights above the floor below, metres (default {heights[0]:g} "
+                        f"{heights[1]:g}; the middle is preferred)")
+    p.add_argument("--clearance", type=float, metavar="M", default=PLAN["clearance"],
+                   help="tripod-grid: metres every position keeps from every surface (default: the sensor's "
+                        "minimum range, at least 0.2)")
+    p.add_argument("--keep-out", metavar="FILE", action=_AppendTuple, default=PLAN["keep_out"],
+                   help="tripod-grid: a mesh file of closed volumes tripods stay out of (furniture, no-go areas); "
+                        "repeatable")
+    p.add_argument("--scan-area", metavar="FILE", default=PLAN["scan_area"],
+                   help="tripod-grid: a mesh file of the closed volume (or flat region on the floor) tripods "
+                        "stay inside")
     p.add_argument("--connect-candidates", action=argparse.BooleanOptionalAction, default=PLAN["connect_candidates"],
                    help="when the candidates' registration graph falls apart, add views between its components "
                         "and plan again (default: on)")
@@ -417,14 +438,21 @@ def cmd_presets():
 
 
 def settings_from_args(args):
-    """The validated PlanSettings of `plan`'s arguments."""
-    return PlanSettings(sensor=sensor_from_args(args), samples=args.samples, candidates=args.candidates,
+    """The validated PlanSettings of `plan`'s arguments (keep-out and scan-area files read, at --scale)."""
+    sensor = sensor_from_args(args)
+    heights = tuple(args.tripod_heights)
+    check_heights(heights)                     # before any file is read
+    scale = args.scale if math.isfinite(args.scale) and args.scale > 0 else 1.0     # a bad --scale is refused next
+    keep_out = tuple(m for path in args.keep_out for m in target.read_volume_file(path, "keep-out", scale))
+    scan_area = target.read_volume_file(args.scan_area, "scan area", scale, join=True)[0] if args.scan_area else None
+    return PlanSettings(sensor=sensor, samples=args.samples, candidates=args.candidates,
                         candidate_method=args.candidate_method, connect_candidates=args.connect_candidates,
                         solver=args.solver,
                         registration_threshold=args.registration_threshold,
                         target_coverage=args.target_coverage, seed=args.seed, time_limit=args.time_limit,
                         view_cost=args.view_cost, home=args.home, cost_per_metre=args.cost_per_metre,
-                        costs=read_costs(args.costs) if args.costs else None).validated()
+                        costs=read_costs(args.costs) if args.costs else None, tripod_heights=heights,
+                        clearance=args.clearance, keep_out=keep_out, scan_area=scan_area).validated()
 
 
 def cmd_plan(args):

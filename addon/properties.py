@@ -6,10 +6,12 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
 
-from ..core.candidates import METHODS
+from ..core.candidates import DEFAULT_METHOD, METHODS
 from ..core.covering import SOLVERS
+from ..core.feasible import default_clearance
 from ..core.pipeline import PlanSettings
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, Sensor
+from . import target
 from .defaults import BACKEND, PLAN, PRESET, SENSOR, SENSOR_TYPE, TLS_SENSOR
 
 ADDON_PACKAGE = __package__.rpartition(".")[0]     # the extension's own package (preferences' bl_idname)
@@ -24,11 +26,13 @@ BACKEND_ITEMS = [("DEFAULT", "Preferences", "The backend chosen in the add-on pr
                  ("auto", "Auto", "Embree when installed, else Blender's BVH tree"),
                  ("bvh", "BVH tree", "Blender's mathutils BVH tree"),
                  ("embree", "Embree", "Intel Embree through trimesh (must be installed)")]
-SOLVER_ITEMS = [(s, s.replace("-", " ").title(), d) for s, d in zip(SOLVERS, (
+SOLVER_ITEMS = [(s, {"nbv": "Next Best View"}.get(s, s.replace("-", " ").title()), d) for s, d in zip(SOLVERS, (
     "Scott's greedy search (largest new area per cost)",
     "Greedy; each next view registers with a chosen one (Scott's constrained search)",
     "Greedy, Lagrangian column fixing and neighbourhood search, with a lower bound",
-    "Integer program solved with HiGHS (highspy must be installed)"))]
+    "Integer program solved with HiGHS (highspy must be installed)",
+    "Low & Lastra's next-best-view loop: the view adding most sampling density that registers with those before"))]
+assert [i[0] for i in SOLVER_ITEMS] == list(SOLVERS)
 METHOD_ITEMS = [("DEFAULT", "Sensor default", "Normal offset, or a tripod grid for a terrestrial scanner")] + [
     (m, m.replace("-", " ").title(), m) for m in METHODS]
 COST_ITEMS = [("unit", "Unit", "Every view costs 1"),
@@ -66,6 +70,10 @@ def _select_active_view(self, context):
 def _visibility_changed(self, context):
     from . import scene as scene_mod
     scene_mod.set_visibility(show_frustums=self.show_frustums, show_graph=self.show_graph)
+
+
+def _is_mesh(self, ob):
+    return ob.type == "MESH"
 
 
 class ScanPlannerView(bpy.types.PropertyGroup):
@@ -125,6 +133,21 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     connect_candidates: BoolProperty(name="Connecting Candidates", default=PLAN["connect_candidates"],
                                      description="When the candidates' registration graph falls apart, add views "
                                                  "between its components and plan again")
+    tripod_height_min: FloatProperty(name="Tripod Height Min", default=PLAN["tripod_heights"][0], min=0.0,
+                                     subtype="DISTANCE", unit="LENGTH",
+                                     description="Lowest scanner height above the floor below it")
+    tripod_height_max: FloatProperty(name="Tripod Height Max", default=PLAN["tripod_heights"][1], min=0.0,
+                                     subtype="DISTANCE", unit="LENGTH",
+                                     description="Highest scanner height above the floor below it (the middle of "
+                                                 "the range is preferred)")
+    clearance_auto: BoolProperty(name="Automatic Clearance", default=PLAN["clearance"] is None,
+                                 description="Keep the sensor's minimum range (at least 0.2 m) from every surface")
+    clearance: FloatProperty(name="Clearance", default=default_clearance(TLS_SENSOR), min=0.0, subtype="DISTANCE",
+                             unit="LENGTH", description="Distance every tripod position keeps from every surface")
+    keep_out: PointerProperty(name="Keep Out", type=bpy.types.Collection,
+                              description="Closed meshes tripods stay out of (furniture, no-go areas)")
+    scan_area: PointerProperty(name="Scan Area", type=bpy.types.Object, poll=_is_mesh,
+                               description="A closed mesh (or a flat region on the floor) tripods stay inside")
     solver: EnumProperty(name="Solver", items=SOLVER_ITEMS, default=PLAN["solver"],
                          description="Set-covering method")
     registration_threshold: FloatProperty(name="Registration Threshold", default=PLAN["registration_threshold"],
@@ -184,13 +207,28 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
             frustum_margin=self.frustum_margin, standoff=self.standoff,
             preset=None if self.preset == "CUSTOM" else self.preset).validated()
 
+    def tripod_grid(self) -> bool:
+        """The candidates are tripod-grid's (a tls sensor's default): the tripod rows apply."""
+        method = DEFAULT_METHOD[self.sensor_type] if self.candidate_method == "DEFAULT" else self.candidate_method
+        return method == "tripod-grid"
+
     def to_plan_settings(self) -> PlanSettings:
+        keep_out, scan_area = (), None
+        if self.tripod_grid():
+            # The volumes' world-space triangles now (main thread); a non-mesh is refused naming it.
+            if self.keep_out is not None:
+                keep_out = target.volume_meshes(self.keep_out.all_objects, "keep-out")
+            if self.scan_area is not None:
+                scan_area = target.volume_mesh([self.scan_area], "scan area")
         return PlanSettings(sensor=self.to_sensor(), samples=self.samples, candidates=self.candidates,
                             candidate_method=None if self.candidate_method == "DEFAULT" else self.candidate_method,
                             connect_candidates=self.connect_candidates,
                             solver=self.solver, registration_threshold=self.registration_threshold,
                             target_coverage=self.target_coverage, seed=self.seed, time_limit=self.time_limit,
-                            view_cost=self.view_cost, cost_per_metre=self.cost_per_metre).validated()
+                            view_cost=self.view_cost, cost_per_metre=self.cost_per_metre,
+                            tripod_heights=(self.tripod_height_min, self.tripod_height_max),
+                            clearance=None if self.clearance_auto else self.clearance, keep_out=keep_out,
+                            scan_area=scan_area).validated()
 
     def resolved_backend(self, context) -> str:
         if self.backend != "DEFAULT":

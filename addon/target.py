@@ -127,3 +127,71 @@ def target_mesh(objects, name, source=""):
         raise PlanInputError(f"mesh '{name}' has no faces")
     return TargetMesh.from_arrays(vertices, faces, name=name, source=source, objects=len(objects),
                                   face_objects=face_objects, object_names=[ob.name for ob in objects])
+
+
+# -- keep-out volumes and the scan area (tls tripod-grid candidates) ---------------------------------------------
+
+def volume_mesh(objects, role, name=None, scale=1.0):
+    """One TargetMesh of the objects' world-space triangles (modifiers applied), a keep-out volume or the
+    scan area (`role`, for messages: 'keep-out', 'scan area'); each object must be a mesh with faces."""
+    objects = list(objects)
+    for ob in objects:
+        if ob.type != "MESH":
+            raise PlanInputError(f"{role} '{ob.name}' is {kind_of(ob)}, not a mesh")
+    name = name or (objects[0].name if objects else role)
+    vertices, faces = world_triangles(objects) if objects else (np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+    if len(faces) == 0:
+        raise PlanInputError(f"{role} '{name}' has no faces")
+    return TargetMesh.from_arrays(vertices * float(scale), faces, name=name, source=role)
+
+
+def volume_meshes(objects, role):
+    """A TargetMesh per object, in name order (a keep-out collection's objects)."""
+    return tuple(volume_mesh([ob], role) for ob in sorted(objects, key=lambda ob: ob.name))
+
+
+def read_volume_file(path, role, scale=1.0, join=False):
+    """The meshes of a file as keep-out volumes or the scan area: a TargetMesh per mesh object (one of them
+    all, named after the file, with `join`), scaled by `scale`.
+
+    The file is read with the target's importers (a .blend: all its objects); the objects it brings are
+    removed again, so the scene is as it was. Objects that are not meshes (a glTF's empties) are skipped.
+    """
+    if not os.path.exists(path):
+        raise PlanInputError(f"no such {role} file: {path}")
+    if not os.path.isfile(path):
+        raise PlanInputError(f"{role} file {path} is not a file")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in SUPPORTED:
+        raise PlanInputError(f"unsupported {role} file type '{ext or path}' (supported: {', '.join(SUPPORTED)})")
+    before, meshes_before = set(bpy.data.objects), set(bpy.data.meshes)
+    try:
+        if ext == ".blend":
+            try:
+                with bpy.data.libraries.load(os.path.abspath(path), link=False) as (src, dst):
+                    dst.objects = list(src.objects)
+            except OSError:
+                raise PlanInputError(f"{role} file {path} is not a readable .blend file") from None
+            for ob in dst.objects:
+                if ob is not None:
+                    bpy.context.scene.collection.objects.link(ob)
+        else:
+            try:
+                IMPORTERS[ext](os.path.abspath(path))
+            except RuntimeError as exc:
+                first = str(exc).strip().splitlines()
+                raise PlanInputError(f"could not import {role} file {path}: "
+                                     f"{first[-1] if first else 'importer failed'}") from None
+        bpy.context.view_layer.update()
+        meshes = sorted((ob for ob in bpy.data.objects if ob not in before and ob.type == "MESH"),
+                        key=lambda ob: ob.name)
+        if not meshes:
+            raise PlanInputError(f"{role} file {path} contains no mesh")
+        if join:
+            return (volume_mesh(meshes, role, os.path.splitext(os.path.basename(path))[0], scale),)
+        return tuple(volume_mesh([ob], role, scale=scale) for ob in meshes)
+    finally:
+        for ob in [ob for ob in bpy.data.objects if ob not in before]:
+            bpy.data.objects.remove(ob, do_unlink=True)
+        for me in [me for me in bpy.data.meshes if me not in meshes_before and me.users == 0]:
+            bpy.data.meshes.remove(me)

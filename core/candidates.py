@@ -6,9 +6,11 @@ Methods:
   the sensor's optimal standoff along the normal, looking back at the point.
 - ``view-sphere``: well-spread directions on a sphere around the target's
   bounding sphere at standoff distance, looking at the centre.
-- ``tripod-grid`` (tls): a horizontal grid of tripod positions at scanner
-  height; inside the target when it encloses space (a room), around it
-  otherwise; never inside solid geometry nor within a clearance of the surface.
+- ``tripod-grid`` (tls): levelled tripods from the feasible view octree
+  (core/feasible.py): inside the target when it encloses space (a room, a floor
+  of rooms), over the floor below, at tripod heights; around it otherwise; never
+  inside solid nor within a clearance of the surface, inside a scan area, outside
+  keep-out volumes.
 """
 
 from __future__ import annotations
@@ -304,51 +306,96 @@ def clear_of(points, mesh: TargetMesh, clearance: float):
     return out
 
 
-def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, height: float = 1.5,
-                clearance: float | None = None, seed: int = 0) -> Candidates:
-    """Tripod positions at `height` above the target's lowest point (mid-height in a low room).
+# The enclosure probe: at most this many points of a grid at tripod height (it only tells rooms from objects).
+PROBE_POINTS = 1024
+# A room whose enclosed probe points see out along this share of their probe rays is open (the Cornell box's
+# missing front wall: 17 %; a closed floor of rooms: 0): it is also scanned through its opening, from around.
+OPEN_SHARE = 0.05
 
-    When at least a tenth of a probe grid inside the bounding box is enclosed
-    (half the probe rays or more hit front faces) the target is a space to scan
-    from inside and the candidates are the enclosed grid points; otherwise, or
-    when none of them keeps the clearance, they are a grid around the target. Points inside solid geometry or closer than `clearance`
-    (default: the sensor's minimum range, at least 0.2 m) to the surface are dropped.
+
+def _escape_share(caster, points) -> float:
+    """Share of the probe rays from `points` (n, 3), all but the steeply upward ones, that meet nothing (0 for
+    no points): a room open at the side, not one without a ceiling (a roofless floor plan)."""
+    dirs = _PROBE_DIRECTIONS[_PROBE_DIRECTIONS[:, 2] < 0.5]
+    if not len(points):
+        return 0.0
+    k = len(dirs)
+    _, face = caster.first_hit(np.repeat(points, k, axis=0), np.tile(dirs, (len(points), 1)),
+                               np.full(len(points) * k, np.inf))
+    return float(np.mean(face < 0))
+
+
+def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, heights=None, clearance: float | None = None,
+                seed: int = 0, keep_out=(), scan_area: TargetMesh | None = None, progress=None,
+                should_cancel=None) -> Candidates:
+    """Levelled tripods drawn from the feasible view octree (core/feasible.py; Low & Lastra).
+
+    When at least a tenth of a probe grid inside the bounding box at tripod height (at
+    mid-height in a room too low for it) is enclosed (half the probe rays or more hit
+    front faces) the target is a space to scan from inside: the candidates stand in
+    it, over its floors (the first surface below each). Otherwise, when fewer than
+    a quarter of `count` positions are feasible inside, or when the space is open
+    (OPEN_SHARE of the probe rays from inside meet nothing: a room open on one side
+    is also scanned through its opening), positions around it are added: outside
+    its footprint, on the ground at its lowest point. Every position is feasible: its
+    height above the floor within `heights` (h_min, h_max; default 1.2-1.8 m, the
+    middle preferred), at least `clearance` (default: the sensor's minimum range, at
+    least 0.2 m) from every surface, not in solid, inside `scan_area` (a closed mesh)
+    when given and outside every `keep_out` mesh. The positions of about four leaf
+    columns per candidate are thinned to `count` spread ones (farthest-point
+    selection from a seeded start). Each looks horizontally towards the bounding box's centre,
+    up +Z: the tls sees 360 degrees around and its vertical field of view.
+
+    Raises PlanInputError when a room (a space to scan from inside whose box is at least
+    the sensor's minimum range on every side) has no feasible position (the message
+    names the heights, the clearance and the room's size, and says when the clearance
+    alone is too large for the room), or when no position is feasible at all.
     """
+    from .feasible import COLUMNS_PER_CANDIDATE, DEFAULT_HEIGHTS, FeasibleSpace, check_heights, default_clearance
+
+    heights = check_heights(DEFAULT_HEIGHTS if heights is None else heights)
+    clearance = default_clearance(sensor) if clearance is None else float(clearance)
     lo, hi = mesh.bbox_min, mesh.bbox_max
-    clearance = max(float(sensor.range[0]), 0.2) if clearance is None else float(clearance)
-    def grid(xmin, xmax, ymin, ymax, n, z):
-        aspect = max(xmax - xmin, 1e-9) / max(ymax - ymin, 1e-9)
+
+    def grid(n, z):
+        """About n points at height z, the centres of a grid of cells over the bounding box."""
+        aspect = max(hi[0] - lo[0], 1e-9) / max(hi[1] - lo[1], 1e-9)
         nx = max(2, int(round(math.sqrt(n * aspect))))
         ny = max(2, int(round(n / nx)))
-        gx, gy = np.meshgrid(np.linspace(xmin, xmax, nx), np.linspace(ymin, ymax, ny), indexing="ij")
+        gx, gy = np.meshgrid(lo[0] + (np.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx,
+                             lo[1] + (np.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny, indexing="ij")
         return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
 
-    # In a room too low for the tripod height and the clearance, the scanner stands at mid-height.
+    def stage(a, b):
+        return None if progress is None else (lambda f, t: progress(a + (b - a) * f, t))
+
+    # Room or object: the probe stands at the preferred height, at mid-height in a room too low for it.
+    preferred = 0.5 * (heights[0] + heights[1])
     room_height = hi[2] - lo[2]
-    z_inside = lo[2] + (height if room_height - height >= clearance else 0.5 * room_height)
-    inner = grid(lo[0], hi[0], lo[1], hi[1], 4 * count, z_inside)
-    enclosed, solid = classify_points(mesh, caster, inner)
+    z_probe = lo[2] + (preferred if room_height - preferred >= clearance else 0.5 * room_height)
+    probe = grid(min(COLUMNS_PER_CANDIDATE * count, PROBE_POINTS), z_probe)
+    enclosed, solid = classify_points(mesh, caster, probe)
     # Enclosed: at least half the probe rays meet a front face (a room open on one side still is).
     inside = (enclosed >= 0.5) & ~solid
-    pts = inner[inside] if inside.mean() >= 0.1 else np.zeros((0, 3))
-    pts = pts[clear_of(pts, mesh, clearance)] if len(pts) else pts
+    encloses = bool(inside.mean() >= 0.1)
     layout = "inside"
-    if len(pts) < max(1, count // 4):
-        # Not a space to stand in, or too cramped to stand in much (a room open on one side is also
-        # scanned through its opening): add a ring of positions around the target.
+    pts = np.zeros((0, 3))
+    if encloses:
+        space = FeasibleSpace(mesh, caster, heights, clearance, keep_out, scan_area, encloses=True)
+        pts = space.positions(space.octree(space.leaf_size(count), stage(0.0, 0.5), should_cancel))
+        if len(pts) == 0 and np.all(hi - lo >= float(sensor.range[0])):
+            # A room (a scanner fits in its box, as core/mesh_check.py counts rooms) with nowhere to stand.
+            raise space.nothing_error(count)
+    if len(pts) < max(1, count // 4) or (encloses and _escape_share(caster, probe[inside]) >= OPEN_SHARE):
+        # Not a space to stand in, too cramped to stand in much, or open to the outside: add positions around.
         layout = "inside+around" if len(pts) else "around"
-        inside_pts = pts
         margin = max(2.0 * clearance, 0.5 * mesh.diagonal, float(sensor.range[0]) + 0.5 * mesh.diagonal)
-        pts = grid(lo[0] - margin, hi[0] + margin, lo[1] - margin, hi[1] + margin, 4 * count, lo[2] + height)
-        dx = np.maximum(np.maximum(lo[0] - pts[:, 0], pts[:, 0] - hi[0]), 0.0)
-        dy = np.maximum(np.maximum(lo[1] - pts[:, 1], pts[:, 1] - hi[1]), 0.0)
-        pts = pts[np.hypot(dx, dy) > 0]
-        _, solid = classify_points(mesh, caster, pts)
-        pts = pts[~solid]
-        pts = np.concatenate([inside_pts, pts[clear_of(pts, mesh, clearance)]])
-    if len(pts) == 0:
-        raise PlanInputError(
-            f"no tripod position at {height:g} m height keeps {clearance:g} m clearance from the target")
+        around = FeasibleSpace(mesh, caster, heights, clearance, keep_out, scan_area, encloses=False,
+                               margin=margin)
+        more = around.positions(around.octree(around.leaf_size(count), stage(0.5, 1.0), should_cancel))
+        if len(pts) + len(more) == 0:
+            raise around.nothing_error(count)
+        pts = np.concatenate([pts, more])
     if len(pts) > count:
         # Thin to `count` spread positions: farthest-point selection from a seeded start.
         keep, _ = farthest_point_indices(pts, count, int(np.random.default_rng(seed).integers(len(pts))))
@@ -363,8 +410,12 @@ def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, height: fl
 
 
 def generate(method: str, mesh: TargetMesh, sensor: Sensor, count: int, seed: int, caster=None,
-             progress=None, should_cancel=None) -> Candidates:
-    """Candidates by method name (see METHODS); `progress(fraction, text)`, `should_cancel()` as in the pipeline."""
+             progress=None, should_cancel=None, tripod_heights=None, clearance: float | None = None, keep_out=(),
+             scan_area: TargetMesh | None = None) -> Candidates:
+    """Candidates by method name (see METHODS); `progress(fraction, text)`, `should_cancel()` as in the pipeline.
+
+    `tripod_heights`, `clearance`, `keep_out` and `scan_area` are tripod-grid's (see `tripod_grid`).
+    """
     if not isinstance(count, (int, np.integer)) or count <= 0:
         raise PlanInputError(f"candidates must be a positive whole number, got {count}")
     if method == "normal-offset":
@@ -374,5 +425,6 @@ def generate(method: str, mesh: TargetMesh, sensor: Sensor, count: int, seed: in
     if method == "tripod-grid":
         if caster is None:
             raise PlanInputError("tripod-grid candidates need a ray caster")
-        return tripod_grid(mesh, sensor, count, caster, seed=seed)
+        return tripod_grid(mesh, sensor, count, caster, heights=tripod_heights, clearance=clearance, seed=seed,
+                           keep_out=keep_out, scan_area=scan_area, progress=progress, should_cancel=should_cancel)
     raise PlanInputError(f"unknown candidate method '{method}' (choose from {', '.join(METHODS)})")

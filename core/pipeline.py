@@ -16,7 +16,8 @@ import numpy as np
 
 from . import budget as budget_mod
 from . import candidates as candidates_mod
-from . import connecting, covering, measurability, mesh_check, plan, registration, sampling, sparse
+from . import connecting, covering, feasible, measurability, mesh_check, plan, registration, sampling, sparse
+from .covering.nbv import pair_densities
 from .errors import PlanInputError
 from .mesh import TargetMesh
 from .sensors import Sensor
@@ -46,6 +47,13 @@ class PlanSettings:
     home: tuple | None = None                 # home position for 'distance'; None: above the target's centre
     cost_per_metre: float = 1.0
     costs: np.ndarray | None = None           # (v,) for 'given'
+    # tripod-grid (core/feasible.py): scanner heights above the floor below, metres; clearance from every
+    # surface (None: the sensor's minimum range, at least 0.2 m); closed volumes tripods stay out of; a closed
+    # volume (or a flat region) they stay in.
+    tripod_heights: tuple = feasible.DEFAULT_HEIGHTS
+    clearance: float | None = None
+    keep_out: tuple = ()                      # TargetMesh each
+    scan_area: TargetMesh | None = None
     sampling_method: str = field(default=sampling.METHOD, init=False)
 
     def validated(self) -> "PlanSettings":
@@ -81,6 +89,12 @@ class PlanSettings:
                 raise PlanInputError(f"{c.size} view costs given for {self.candidates} candidates")
             if not np.all(np.isfinite(c)) or (c < 0).any():
                 raise PlanInputError("view costs must be finite and >= 0")
+        self.tripod_heights = feasible.check_heights(self.tripod_heights)
+        self.clearance = feasible.check_clearance(self.clearance)
+        self.keep_out = feasible.check_volumes(self.keep_out, self.scan_area)
+        if (self.keep_out or self.scan_area is not None) and method != "tripod-grid":
+            raise PlanInputError(f"keep-out volumes and a scan area place tripod-grid candidates (a tls sensor's), "
+                                 f"not {method} candidates")
         return self
 
     def view_costs(self, mesh: TargetMesh, cands) -> np.ndarray | None:
@@ -177,7 +191,9 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     bar.stage("candidates")
     t = time.perf_counter()
     cands = candidates_mod.generate(settings.method, mesh, sensor, settings.candidates, settings.seed, caster,
-                                    progress=bar, should_cancel=should_cancel)
+                                    progress=bar, should_cancel=should_cancel,
+                                    tripod_heights=settings.tripod_heights, clearance=settings.clearance,
+                                    keep_out=settings.keep_out, scan_area=settings.scan_area)
     timing["candidates"] = time.perf_counter() - t
 
     bar.stage("measurability")
@@ -199,9 +215,12 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     bar.stage("covering")
     t = time.perf_counter()
     costs = settings.view_costs(mesh, cands)
+    # nbv scores views by the sampling density each measurable pair gets (Low & Lastra's view metric).
+    densities = pair_densities(matrix, samples, cands, sensor) if settings.solver == "nbv" else None
     cover = covering.solve(settings.solver, matrix, samples.weights, settings.target_coverage,
                            settings.registration_threshold, progress=bar, should_cancel=should_cancel,
-                           costs=costs, time_limit=settings.time_limit, seed=settings.seed, graph=graph)
+                           costs=costs, time_limit=settings.time_limit, seed=settings.seed, graph=graph,
+                           densities=densities, required_density=sensor.min_density)
     if joined is not None and joined.rounds and not cover.target_met and cover.message:
         cover.message += (f"; {joined.evaluated} connecting views evaluated in {joined.rounds} rounds, "
                           f"{joined.added} kept, did not close the gap ({joined.stopped})")

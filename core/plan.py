@@ -97,7 +97,7 @@ def build_document(*, mesh, scale, sensor, settings, samples, candidates, matrix
         "sampling": {"count": int(len(samples)), "seed": int(settings.seed), "method": settings.sampling_method},
         "candidates": {"count": int(len(candidates)), "method": candidates.method,
                        "standoff": float(candidates.standoff), "layout": candidates.layout,
-                       "connecting": int(candidates.connecting)},
+                       "connecting": int(candidates.connecting), **_tripod_keys(candidates, settings, sensor)},
         "solver": {"method": settings.solver, "registration_threshold": threshold,
                    "target_coverage": float(settings.target_coverage), "normalizer": int(matrix.column_counts().max()
                                                                                          if matrix.n_cols else 0),
@@ -116,6 +116,20 @@ def build_document(*, mesh, scale, sensor, settings, samples, candidates, matrix
                      "area_fraction_covered": _fraction(w[covered].sum() / total)},
         "timing": {k: float(v) for k, v in timing.items()},
     }
+
+
+def _tripod_keys(candidates, settings, sensor) -> dict:
+    """The tripod-grid candidates' optional keys: tripod_heights [h_min, h_max], clearance (m), keep_out (how
+    many volumes), scan_area (its name or null); {} for other methods."""
+    if candidates.method != "tripod-grid":
+        return {}
+    from .feasible import DEFAULT_HEIGHTS, default_clearance
+    clearance = getattr(settings, "clearance", None)
+    area = getattr(settings, "scan_area", None)
+    return {"tripod_heights": _vec(getattr(settings, "tripod_heights", DEFAULT_HEIGHTS)),
+            "clearance": float(default_clearance(sensor) if clearance is None else clearance),
+            "keep_out": len(getattr(settings, "keep_out", ()) or ()),
+            "scan_area": None if area is None else area.name}
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -402,6 +416,13 @@ def _check_blocks(doc):
     _field(c, "candidates", "standoff", _number, 0)
     _field(c, "candidates", "layout", _text, required=False)
     _field(c, "candidates", "connecting", _whole, required=False)
+    heights = _field(c, "candidates", "tripod_heights", _numbers, 2, "two heights [min, max] in metres", 0,
+                     required=False)
+    if heights is not None and heights[0] > heights[1]:
+        _fail("candidates.tripod_heights", f"h_min {heights[0]:g} m is above h_max {heights[1]:g} m", rule=True)
+    _field(c, "candidates", "clearance", _number, 0, required=False)
+    _field(c, "candidates", "keep_out", _whole, required=False)
+    _field(c, "candidates", "scan_area", _text, required=False, nullable=True)
 
     v = _block(doc, "solver")
     _field(v, "solver", "method", _text)

@@ -99,6 +99,16 @@ class SCANPLANNER_PT_candidates(_Sidebar, bpy.types.Panel):
         layout.prop(s, "samples")
         layout.prop(s, "candidates")
         layout.prop(s, "candidate_method")
+        if s.tripod_grid():
+            col = layout.column(align=True)
+            col.prop(s, "tripod_height_min", text="Tripod Height Min")
+            col.prop(s, "tripod_height_max", text="Max")
+            layout.prop(s, "clearance_auto")
+            sub = layout.column()
+            sub.enabled = not s.clearance_auto
+            sub.prop(s, "clearance")
+            layout.prop(s, "keep_out")
+            layout.prop(s, "scan_area")
         layout.prop(s, "connect_candidates")
         layout.prop(s, "seed")
         layout.prop(s, "backend")

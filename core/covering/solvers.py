@@ -14,9 +14,10 @@ from .best import best_cover, search_budget
 from .greedy import greedy, ordered, registration_greedy
 from .instance import CoverInstance
 from .lagrangian import lower_bound_value, subgradient
+from .nbv import nbv
 from .result import CoverResult, check_target, check_time_limit
 
-SOLVERS = ("greedy", "registration-greedy", "best", "exact")
+SOLVERS = ("greedy", "registration-greedy", "best", "exact", "nbv")
 # Time shares of the limit.
 LP_SHARE = 0.2            # best: at most this share goes to the LP bound (HiGHS)
 FREE_IP_SHARE = 0.25      # exact: the covering IP without the registration constraint (a bound, maybe the plan)
@@ -29,10 +30,12 @@ FLOW_MAX_PAIRS = 100_000
 
 def solve(method: str, matrix: SparseBoolMatrix, weights, target_coverage=1.0, threshold=0.2,
           progress=None, should_cancel=None, costs=None, time_limit=None, seed=0,
-          graph: RegistrationGraph | None = None) -> CoverResult:
-    """Run a covering method by name (see SOLVERS); `time_limit` (s) applies to best and exact.
+          graph: RegistrationGraph | None = None, densities=None, required_density=None) -> CoverResult:
+    """Run a covering method by name (see SOLVERS); `time_limit` (s) applies to best, exact and nbv.
 
     `graph`: the matrix's registration graph at `threshold` when the caller has built it already.
+    `densities`: (nnz,) the sampling density of each matrix entry, aligned with matrix.indices
+    (`nbv.pair_densities`), and `required_density` the sensor's min_density (None: none): nbv needs them.
     """
     if method not in SOLVERS:
         raise PlanInputError(f"unknown solver '{method}' (choose from {', '.join(SOLVERS)})")
@@ -41,6 +44,9 @@ def solve(method: str, matrix: SparseBoolMatrix, weights, target_coverage=1.0, t
     if method == "registration-greedy":
         return registration_greedy(matrix, weights, target_coverage, threshold, progress, should_cancel, costs,
                                    graph=graph)
+    if method == "nbv":
+        return nbv(matrix, weights, densities, target_coverage, threshold, progress, should_cancel, costs,
+                   time_limit=time_limit, graph=graph, required_density=required_density)
     time_limit = check_time_limit(10.0 if time_limit is None else time_limit)
     problem = _Problem(method, matrix, weights, check_target(target_coverage), check_threshold(threshold),
                        costs, time_limit, seed, progress, should_cancel, graph)
