@@ -109,6 +109,8 @@ def build_parser():
     p.add_argument("--dump-matrix", metavar="FILE.npz", help="write the measurability matrix and its inputs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_parser("presets", help="list the sensor presets and their parameters")
+    from . import verify_command
+    verify_command.add_parser(sub)
     return parser
 
 
@@ -494,6 +496,9 @@ def main(argv=None):
         args = build_parser().parse_args(argv)
         if args.command == "presets":
             return cmd_presets()
+        if args.command == "verify":
+            from .verify_command import cmd_verify
+            return cmd_verify(args)
         return cmd_plan(args)
     except PlanInputError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")

@@ -10,7 +10,11 @@ Modules, in pipeline order:
 - `candidates`     generalized viewpoints (normal offset, view sphere, tripod grid), rolled from the surface
 - `raycast`        ray-caster interface; numpy and Embree backends
 - `sparse`         the sparse boolean matrix (by column) and the run gather
-- `measurability`  the measurability matrix with patch culling
+- `feasible`       where a levelled tripod may stand: the feasible view octree (heights, clearance, volumes)
+- `measurability`  the measurability matrix with patch culling and occlusion probes
+- `occlusion`      (position, patch) blocks proven hidden behind one planar occluder
+- `simulate`       scans simulated on a fine model along the sensor's own pattern; PLY point clouds
+- `verify`         verified coverage of a plan on a fine model, its progression and uncovered regions
 - `registration`   cross-correlation sigma and the registration graph
 - `connecting`     views added between the components of the candidates' registration graph
 - `covering/`      the covering solvers by name: greedy, registration-greedy, best, exact (its own index)
