@@ -92,7 +92,7 @@ def build_parser():
                    help="fraction of coverable area (default %(default)s)")
     p.add_argument("--seed", type=int, default=PLAN["seed"], help="same seed, same plan (default %(default)s)")
     p.add_argument("--time-limit", type=float, default=PLAN["time_limit"], metavar="S",
-                   help="seconds for the best and exact solvers (default %(default)s)")
+                   help="seconds for the best, exact and nbv solvers (default %(default)s)")
     p.add_argument("--view-cost", choices=VIEW_COSTS, default=PLAN["view_cost"],
                    help="cost of a view: unit; distance (1 + --cost-per-metre x distance to --home); "
                         "given (--costs FILE)")
@@ -297,10 +297,11 @@ def _why_short(folder, size=None):
 
 
 class ProgressBar:
-    """A one-line bar on stderr (redrawn at most 10 times a second); plain lines when not a terminal."""
+    """A one-line bar on a terminal's stderr (redrawn at most 10 times a second); otherwise a plain line per
+    stage on stdout, so that stderr holds nothing but an error: its one line, whichever stage found it."""
 
     def __init__(self, enabled=True, stream=None):
-        self.stream = stream or sys.stderr
+        self.stream = stream or (sys.stderr if sys.stderr.isatty() else sys.stdout)
         self.enabled = enabled
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.last = 0.0

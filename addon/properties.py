@@ -158,7 +158,7 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", default=PLAN["seed"], min=0, description="Same seed, same plan")
     time_limit: FloatProperty(name="Time Limit", default=PLAN["time_limit"], min=0.1, max=3600.0,
                               subtype="TIME_ABSOLUTE", unit="TIME_ABSOLUTE",
-                              description="Seconds for the best and exact solvers")
+                              description="Seconds for the best, exact and nbv solvers")
     view_cost: EnumProperty(name="View Cost", items=COST_ITEMS, default=PLAN["view_cost"],
                             description="Cost of a view (Scott's movement cost)")
     cost_per_metre: FloatProperty(name="Cost per Metre", default=PLAN["cost_per_metre"], min=0.0,

@@ -489,7 +489,9 @@ def pilot(mesh, settings, caster) -> Pilot:
     points, face = sampling.uniform_points(mesh, PILOT_SAMPLES, rng)
     normals = mesh.face_normals[face]
     count = int(min(settings.candidates, PILOT_CANDIDATES.get(method, 256)))
-    cands = candidates_mod.generate(method, mesh, sensor, count, int(settings.seed), caster)
+    cands = candidates_mod.generate(method, mesh, sensor, count, int(settings.seed), caster,
+                                    tripod_heights=settings.tripod_heights, clearance=settings.clearance,
+                                    keep_out=settings.keep_out, scan_area=settings.scan_area)
     v, s = len(cands), len(points)
     by_view, by_sample = np.zeros(v), np.zeros(s)
     passing = []

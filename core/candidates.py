@@ -43,6 +43,8 @@ class Candidates:
     standoff : float, metres
     layout : str, for tripod-grid whether the grid is 'inside', 'around' or 'inside+around' the target
     connecting : int, how many of the last candidates are connecting views (core/connecting.py)
+    spaces : tuple of feasible.FeasibleSpace, tripod-grid: where its tripods may stand (their union), so that
+        views added later (connecting views) keep the same rules
     """
 
     position: np.ndarray
@@ -52,6 +54,7 @@ class Candidates:
     standoff: float
     layout: str = ""
     connecting: int = 0
+    spaces: tuple = ()
 
     def __len__(self):
         return len(self.position)
@@ -380,9 +383,11 @@ def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, heights=No
     encloses = bool(inside.mean() >= 0.1)
     layout = "inside"
     pts = np.zeros((0, 3))
+    spaces = []
     if encloses:
         space = FeasibleSpace(mesh, caster, heights, clearance, keep_out, scan_area, encloses=True)
         pts = space.positions(space.octree(space.leaf_size(count), stage(0.0, 0.5), should_cancel))
+        spaces.append(space)
         if len(pts) == 0 and np.all(hi - lo >= float(sensor.range[0])):
             # A room (a scanner fits in its box, as core/mesh_check.py counts rooms) with nowhere to stand.
             raise space.nothing_error(count)
@@ -393,6 +398,7 @@ def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, heights=No
         around = FeasibleSpace(mesh, caster, heights, clearance, keep_out, scan_area, encloses=False,
                                margin=margin)
         more = around.positions(around.octree(around.leaf_size(count), stage(0.5, 1.0), should_cancel))
+        spaces.append(around)
         if len(pts) + len(more) == 0:
             raise around.nothing_error(count)
         pts = np.concatenate([pts, more])
@@ -406,7 +412,7 @@ def tripod_grid(mesh: TargetMesh, sensor: Sensor, count: int, caster, heights=No
     norm = np.linalg.norm(horiz, axis=1)
     direction = np.where(norm[:, None] > 1e-9, horiz / np.maximum(norm, 1e-12)[:, None], [1.0, 0.0, 0.0])
     up = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
-    return Candidates(pts, direction, up, "tripod-grid", float(sensor.standoff), layout)
+    return Candidates(pts, direction, up, "tripod-grid", float(sensor.standoff), layout, spaces=tuple(spaces))
 
 
 def generate(method: str, mesh: TargetMesh, sensor: Sensor, count: int, seed: int, caster=None,

@@ -290,7 +290,13 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
             aims = samples.points[border]
             new = tripod_views_at(aims, float(np.median(candidates.position[:, 2])), sensor,
                                   max(1, views_per_round // len(aims)), float(rng.uniform(0, 2 * math.pi)))
-            if mesh is not None:
+            if candidates.spaces:
+                # Where the grid's own tripods may stand: heights over the floor, clearance, keep-outs, scan area.
+                feasible = np.zeros(len(new), dtype=bool)
+                for space in candidates.spaces:
+                    feasible |= space.contains(new.position)
+                new = _subset(new, feasible)
+            elif mesh is not None:
                 new = _subset(new, clear_of(new.position, mesh, max(float(sensor.range[0]), 0.2)))
         else:
             aims, frames = aim_points(samples, border, sensor, 0.125 * widest_footprint(sensor))

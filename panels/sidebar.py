@@ -125,7 +125,7 @@ class SCANPLANNER_PT_solver(_Sidebar, bpy.types.Panel):
         layout.prop(s, "solver")
         layout.prop(s, "registration_threshold")
         layout.prop(s, "target_coverage")
-        if s.solver in {"best", "exact"}:
+        if s.solver in {"best", "exact", "nbv"}:
             layout.prop(s, "time_limit")
         layout.prop(s, "view_cost")
         if s.view_cost == "distance":

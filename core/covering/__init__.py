@@ -3,6 +3,7 @@
 - `solvers`       `solve`: a method by name (SOLVERS), the strategies of best and exact
 - `result`        CoverResult and the shared setting checks
 - `greedy`        greedy, registration-greedy, the acquisition order
+- `nbv`           Low & Lastra's next-best-view loop on the matrix with sampling densities
 - `instance`      CoverInstance and the primal steps the heuristics share
 - `lagrangian`    the subgradient bound and column-fixing dives
 - `best`          the `best` heuristic (numpy alone)

@@ -130,44 +130,9 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
         _record(result, state, j, bridge)
         registrable[graph.neighbours_of(j)] = True
 
-    last_report = [time.perf_counter()]
-
-    def poll():
-        # A long bridge search still answers Esc and shows that it is alive.
-        if should_cancel is not None and should_cancel():
-            raise PlanCancelled("covering cancelled")
-        now = time.perf_counter()
-        if progress is not None and now - last_report[0] > 0.1:
-            last_report[0] = now
-            progress(state.covered_weight / max(state.coverable_weight, 1e-300),
-                     f"{len(result.selected)} views, looking for a bridge")
-
     for j in initial or ():
         choose(int(j))
-    while not state.done(target):
-        if should_cancel is not None and should_cancel():
-            raise PlanCancelled("covering cancelled")
-        if not result.selected:
-            merit = state.merit(allowed)
-            j = int(np.argmax(merit))
-            if merit[j] <= 0:
-                break
-            choose(j)
-            continue
-        open_ = registrable & ~state.chosen
-        merit = state.merit(open_)
-        j = int(np.argmax(merit))
-        if merit[j] > 0:
-            choose(j)
-        else:
-            if not (state.gain[allowed] > 0).any():
-                break        # the component measures nothing more: no bridge can lead anywhere
-            bridge = _bridge(state, open_, graph, poll)
-            if bridge is None:
-                break
-            choose(bridge, bridge=True)
-        if progress is not None:
-            progress(state.covered_weight / max(state.coverable_weight, 1e-300), f"{len(result.selected)} views")
+    registered_walk(state, result, graph, allowed, registrable, choose, state.merit, target, should_cancel, progress)
     result.target_met = state.done(target)
     if not result.target_met:
         lost = 1.0 - state.covered_weight / max(state.coverable_weight, 1e-300)
@@ -178,6 +143,65 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
     result.cost = float(state.costs[result.selected].sum())
     result.graph = graph.stats
     return result
+
+
+class OutOfTime(Exception):
+    """The deadline of a registered walk passed (during a bridge search, too)."""
+
+
+def registered_walk(state: _State, result: CoverResult, graph: RegistrationGraph, allowed, registrable, choose, merit,
+                    target: float, should_cancel=None, progress=None, deadline: float | None = None) -> bool:
+    """Registration-greedy's loop: views by `merit(mask)` (v,), each after the first registering with one
+    chosen before, bridges when none adds anything, until `target` of the coverable weight is covered.
+
+    `allowed` (v,) bool: the component the first view comes from; `registrable` (v,) bool, kept current by
+    `choose(j, bridge=False)`, which records the view. Returns True when `deadline` (perf_counter seconds)
+    cut the walk short.
+    """
+    last_report = [time.perf_counter()]
+
+    def poll():
+        # A long bridge search still answers Esc, keeps the deadline and shows that it is alive.
+        if should_cancel is not None and should_cancel():
+            raise PlanCancelled("covering cancelled")
+        now = time.perf_counter()
+        if deadline is not None and now > deadline:
+            raise OutOfTime
+        if progress is not None and now - last_report[0] > 0.1:
+            last_report[0] = now
+            progress(state.covered_weight / max(state.coverable_weight, 1e-300),
+                     f"{len(result.selected)} views, looking for a bridge")
+
+    while not state.done(target):
+        if should_cancel is not None and should_cancel():
+            raise PlanCancelled("covering cancelled")
+        if deadline is not None and result.selected and time.perf_counter() > deadline:
+            return True
+        if not result.selected:
+            score = merit(allowed)
+            j = int(np.argmax(score))
+            if score[j] <= 0:
+                break
+            choose(j)
+            continue
+        open_ = registrable & ~state.chosen
+        score = merit(open_)
+        j = int(np.argmax(score))
+        if score[j] > 0:
+            choose(j)
+        else:
+            if not (state.gain[allowed] > 0).any():
+                break        # the component measures nothing more: no bridge can lead anywhere
+            try:
+                bridge = _bridge(state, open_, graph, poll)
+            except OutOfTime:
+                return True
+            if bridge is None:
+                break
+            choose(bridge, bridge=True)
+        if progress is not None:
+            progress(state.covered_weight / max(state.coverable_weight, 1e-300), f"{len(result.selected)} views")
+    return False
 
 
 def _widest_component(matrix: SparseBoolMatrix, label, weights) -> int:

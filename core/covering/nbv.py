@@ -49,10 +49,10 @@ import time
 
 import numpy as np
 
-from ..errors import PlanCancelled, PlanInputError
+from ..errors import PlanInputError
 from ..registration import RegistrationGraph, check_threshold, widest_reach
 from ..sparse import SparseBoolMatrix, gather_runs, stable_order
-from .greedy import _bridge, _record, _State
+from .greedy import _record, _State, registered_walk
 from .result import CoverResult, check_target, check_time_limit
 
 __all__ = ["nbv", "pair_densities", "drop_superseded", "NBV_DEFAULT_TIME_LIMIT"]
@@ -270,51 +270,8 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
         metric.take(j)
         registrable[graph.neighbours_of(j)] = True
 
-    last_report = [time.perf_counter()]
-
-    def poll():
-        if should_cancel is not None and should_cancel():
-            raise PlanCancelled("covering cancelled")
-        now = time.perf_counter()
-        if now - t0 > time_limit:
-            raise _OutOfTime
-        if progress is not None and now - last_report[0] > 0.1:
-            last_report[0] = now
-            progress(state.covered_weight / max(state.coverable_weight, 1e-300),
-                     f"{len(result.selected)} views, looking for a bridge")
-
-    cut_short = False
-    while not state.done(target):
-        if should_cancel is not None and should_cancel():
-            raise PlanCancelled("covering cancelled")
-        if result.selected and time.perf_counter() - t0 > time_limit:
-            cut_short = True
-            break
-        if not result.selected:
-            merit = metric.merit(allowed)
-            j = int(np.argmax(merit))
-            if merit[j] <= 0:
-                break
-            choose(j)
-            continue
-        open_ = registrable & ~state.chosen
-        merit = metric.merit(open_)
-        j = int(np.argmax(merit))
-        if merit[j] > 0:
-            choose(j)
-        else:
-            if not (state.gain[allowed] > 0).any():
-                break        # the component measures nothing more: no bridge can lead anywhere
-            try:
-                bridge = _bridge(state, open_, graph, poll)
-            except _OutOfTime:
-                cut_short = True
-                break
-            if bridge is None:
-                break
-            choose(bridge, bridge=True)
-        if progress is not None:
-            progress(state.covered_weight / max(state.coverable_weight, 1e-300), f"{len(result.selected)} views")
+    cut_short = registered_walk(state, result, graph, allowed, registrable, choose, metric.merit, target,
+                                should_cancel, progress, deadline=t0 + time_limit)
     if prune and len(result.selected) > 2:
         kept = drop_superseded(matrix, metric, result.selected, graph, threshold)
         if len(kept) < len(result.selected):
@@ -334,10 +291,6 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
     result.cost = float(state.costs[result.selected].sum())
     result.graph = graph.stats
     return result
-
-
-class _OutOfTime(Exception):
-    """The time limit passed during a bridge search."""
 
 
 def _replay(matrix: SparseBoolMatrix, weights, columns, bridge_of) -> CoverResult:

@@ -152,11 +152,12 @@ def test_interrupt_exits_130_and_writes_nothing(tmp_path):
     proc = subprocess.Popen([sys.executable, CLI, "plan", "--scale", "0.1", "--samples", "12000", "--candidates",
                              "12000", "--backend", "bvh", "--out", str(out)], cwd=ROOT, stderr=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
-    for line in proc.stderr:                 # not a terminal: one line per stage
+    for line in proc.stdout:                 # not a terminal: one line per stage, on stdout
         if "measurability" in line:
             break
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
+    assert "measurability" not in err          # stderr holds the one line that says why it stopped
     assert proc.returncode == 130
     assert err.strip().splitlines()[-1] == "scan-planner: interrupted"
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == []

@@ -307,20 +307,20 @@ def test_errors_and_cancel():
 def test_time_limit_stops_a_bridge_search(monkeypatch):
     import time
 
-    import core.covering.nbv as nbv_module
+    import core.covering.greedy as greedy_module
     columns = [{0, 1, 2, 3}, {2, 3, 4, 5}, {0, 1, 4}, {1, 4, 7, 8}]     # 2 is a bridge at t_r = 0.5
     dense = np.zeros((9, 4), bool)
     for j, rows in enumerate(columns):
         dense[list(rows), j] = True
     m = SparseBoolMatrix.from_dense(dense)
-    bridge = nbv_module._bridge
+    bridge = greedy_module._bridge
 
     def slow_bridge(state, frontier, graph, poll):
         time.sleep(0.6)            # the search outlasts the limit; its next poll stops it
         poll()
         return bridge(state, frontier, graph, poll)
 
-    monkeypatch.setattr(nbv_module, "_bridge", slow_bridge)
+    monkeypatch.setattr(greedy_module, "_bridge", slow_bridge)
     result = nbv(m, np.ones(9), np.full(m.nnz, 100.0, np.float32), threshold=0.5, time_limit=0.5)
     assert result.selected == [0, 1] and not result.target_met
     assert result.message.startswith("time limit of 0.5 s reached after 2 views, 75.00% of the coverable area")
