@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -61,6 +61,7 @@ class Connecting:
     added : int, new views kept (appended after the original candidates)
     reach_before, reach_after : float, share of the coverable area the widest component measures
     stopped : str, why the rounds ended
+    seconds : float
     """
 
     rounds: int = 0
@@ -70,7 +71,6 @@ class Connecting:
     reach_after: float = 1.0
     stopped: str = ""
     seconds: float = 0.0
-    history: list = field(default_factory=list)
 
     def to_json(self) -> dict:
         return {"rounds": self.rounds, "evaluated": self.evaluated, "added": self.added,
@@ -318,7 +318,6 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
         outside = np.bincount(cols.col_of_entry, weights=(coverable & ~reached)[cols.indices], minlength=cols.n_cols)
         keep = np.zeros(cols.n_cols, dtype=bool)
         keep[np.flatnonzero(fits)] = to_best & (to_other | (outside[fits] > 0))
-        report.history.append({"border": int(len(border)), "views": int(len(new)), "kept": int(keep.sum())})
         if not keep.any():
             continue
         kept = np.flatnonzero(keep)
@@ -333,8 +332,9 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
         if reach > report.reach_after:
             tried[:] = False          # the border moved: what failed before may join now
         report.reach_after = reach
-    else:
-        report.stopped = f"the {MAX_ROUNDS} rounds ran out"
+    if not report.stopped:
+        report.stopped = "the widest component reaches the target" if report.reach_after >= target * (1 - 1e-12) \
+            else f"the {MAX_ROUNDS} rounds ran out"
     report.seconds = time.perf_counter() - t0
     return candidates, matrix, graph, report
 
