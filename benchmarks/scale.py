@@ -320,7 +320,7 @@ def code_state():
     def git(*a):
         try:
             return subprocess.run(["git", "-C", ROOT, *a], check=False, capture_output=True, text=True,
-                                  timeout=20).stdout.strip()
+                                  timeout=20).stdout.rstrip("\n")   # porcelain lines start with a space
         except (OSError, subprocess.SubprocessError):
             return ""
     return {"commit": git("rev-parse", "--short", "HEAD") or "unknown (not a git checkout)",
