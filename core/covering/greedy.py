@@ -135,14 +135,19 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
     registered_walk(state, result, graph, allowed, registrable, choose, state.merit, target, should_cancel, progress)
     result.target_met = state.done(target)
     if not result.target_met:
-        lost = 1.0 - state.covered_weight / max(state.coverable_weight, 1e-300)
-        result.message = (f"{100 * lost:.2f}% of the coverable area is measurable only by views that do not "
-                          f"register (t_r = {threshold:g}) with the views that measure the most: the candidates' "
-                          f"registration graph has {graph.n_components} components")
+        result.message = unregistered_message(state, threshold, graph)
     result.seconds = time.perf_counter() - t0
     result.cost = float(state.costs[result.selected].sum())
     result.graph = graph.stats
     return result
+
+
+def unregistered_message(state: _State, threshold: float, graph: RegistrationGraph) -> str:
+    """Why a registered walk stopped short: the share of the coverable area no registered view reaches."""
+    lost = 1.0 - state.covered_weight / max(state.coverable_weight, 1e-300)
+    return (f"{100 * lost:.2f}% of the coverable area is measurable only by views that do not register "
+            f"(t_r = {threshold:g}) with the views that measure the most: the candidates' registration graph has "
+            f"{graph.n_components} components")
 
 
 class OutOfTime(Exception):

@@ -52,7 +52,7 @@ import numpy as np
 from ..errors import PlanInputError
 from ..registration import RegistrationGraph, check_threshold, widest_reach
 from ..sparse import SparseBoolMatrix, gather_runs, stable_order
-from .greedy import _record, _State, registered_walk
+from .greedy import _record, _State, registered_walk, unregistered_message
 from .result import CoverResult, check_target, check_time_limit
 
 __all__ = ["nbv", "pair_densities", "drop_superseded", "NBV_DEFAULT_TIME_LIMIT"]
@@ -284,9 +284,7 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
                           f"{100 * covered_share:.2f}% of the coverable area covered (target "
                           f"{100 * target:g}%): raise the time limit to plan the rest")
     elif not result.target_met:
-        result.message = (f"{100 * (1 - covered_share):.2f}% of the coverable area is measurable only by views "
-                          f"that do not register (t_r = {threshold:g}) with the views that measure the most: "
-                          f"the candidates' registration graph has {graph.n_components} components")
+        result.message = unregistered_message(state, threshold, graph)
     result.seconds = time.perf_counter() - t0
     result.cost = float(state.costs[result.selected].sum())
     result.graph = graph.stats
