@@ -23,6 +23,7 @@ from ..core.errors import PlanCancelled, PlanInputError
 from ..core.feasible import check_heights
 from ..core.pipeline import VIEW_COSTS, PlanSettings, plan_scan
 from ..core.plan import save_document
+from ..core.rough import RoughModel, parse_faces
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, preset
 from . import planning, render, target
 from .defaults import BACKEND, PLAN, SENSOR_TYPE
@@ -84,6 +85,12 @@ def build_parser():
     p.add_argument("--connect-candidates", action=argparse.BooleanOptionalAction, default=PLAN["connect_candidates"],
                    help="when the candidates' registration graph falls apart, add views between its components "
                         "and plan again (default: on)")
+    p.add_argument("--rough-faces", metavar="N",
+                   help="plan on a rough copy of the target decimated to about N faces (Blender's Decimate, "
+                        "collapse); the target itself is not changed")
+    p.add_argument("--rough-noise", type=float, default=0.0, metavar="SIGMA",
+                   help="move the rough copy's vertices along their normals by Gaussian noise of SIGMA metres "
+                        "(seeded by --seed; default 0)")
     p.add_argument("--solver", default=PLAN["solver"],
                    help=f"covering solver: {', '.join(SOLVERS)} (default %(default)s)")
     p.add_argument("--registration-threshold", type=float, default=PLAN["registration_threshold"], metavar="T",
@@ -420,6 +427,15 @@ def summary(result):
                         f"views ({rounds} round{'s' if rounds != 1 else ''}; the widest registration component "
                         f"measures {100 * joined['reach_before']:.1f}% -> {100 * joined['reach_after']:.1f}% of the "
                         f"coverable area)")
+    rough = d["target"].get("rough")
+    if rough:
+        parts = []
+        if rough["faces_requested"] is not None:
+            parts.append(f"decimated {rough['faces_before']} -> {rough['faces']} faces (about "
+                         f"{rough['faces_requested']} asked)")
+        if rough["noise"]:
+            parts.append(f"noise {rough['noise']:g} m along the normals (seed {rough['seed']})")
+        lines.insert(1, "rough copy  " + ", ".join(parts))
     # What cleaning the target found (welded seams, flipped faces, open borders, sheets): only when anything was.
     findings = getattr(result.mesh, "findings", None)
     found = findings.lines() if findings is not None else []
@@ -458,8 +474,15 @@ def settings_from_args(args):
                         clearance=args.clearance, keep_out=keep_out, scan_area=scan_area).validated()
 
 
+def rough_from_args(args):
+    """The RoughModel of --rough-faces and --rough-noise (seeded by --seed), checked."""
+    faces = None if args.rough_faces is None else parse_faces(args.rough_faces, "--rough-faces")
+    return RoughModel(faces, args.rough_noise, args.seed).validated("--rough-faces", "--rough-noise")
+
+
 def cmd_plan(args):
     settings = settings_from_args(args)
+    rough = rough_from_args(args)
     if not (math.isfinite(args.scale) and args.scale > 0):
         raise PlanInputError(f"--scale must be a positive number, got {args.scale:g}")
     outputs = Outputs()
@@ -469,10 +492,10 @@ def cmd_plan(args):
     if args.mesh is not None:
         target.check_mesh_file(args.mesh, args.object)
     objects, name, source = load_targets(args)
-    mesh, caster = planning.prepare(objects, name, source, args.backend)
+    mesh, caster, rough_block = planning.prepare_rough(objects, name, source, args.backend, rough, "--rough-faces")
     result = plan_scan(mesh, settings, caster, scale=args.scale, progress=ProgressBar(not args.quiet),
                        blender_version=bpy.app.version_string)
-    doc = planning.apply(result, objects)
+    doc = planning.apply(result, objects, rough=rough_block)
     # Every output complete beside its target first, then all renamed: a failure leaves nothing behind.
     try:
         if args.out:

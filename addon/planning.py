@@ -16,14 +16,24 @@ from .raycast_bvh import BVHRayCaster
 
 def prepare(objects, name, source, backend):
     """(TargetMesh, ray caster) for the objects; raises PlanInputError on a bad target or backend."""
-    mesh = target.target_mesh(objects, name, source)
-    return mesh, make_caster(backend, mesh.vertices, mesh.faces, bvh_factory=BVHRayCaster)
+    mesh, caster, _ = prepare_rough(objects, name, source, backend)
+    return mesh, caster
 
 
-def apply(result, objects, bpy_scene=None):
-    """Build the plan of `result` (a core PlanResult) in the scene; returns its document."""
+def prepare_rough(objects, name, source, backend, rough=None, faces_name="rough faces"):
+    """(TargetMesh, ray caster, `target.rough` block or None) for a rough copy of the objects
+    (`target.rough_target_mesh`; `rough` a core.rough.RoughModel, or None for the objects as they are)."""
+    mesh, block = target.rough_target_mesh(objects, name, source, rough, faces_name)
+    return mesh, make_caster(backend, mesh.vertices, mesh.faces, bvh_factory=BVHRayCaster), block
+
+
+def apply(result, objects, bpy_scene=None, rough=None):
+    """Build the plan of `result` (a core PlanResult) in the scene; returns its document, with `rough` (the
+    block of `prepare_rough`, when the plan was made on a rough copy) as its `target.rough`."""
     bpy_scene = bpy_scene or bpy.context.scene
     doc = result.document
+    if rough is not None:
+        doc["target"]["rough"] = rough
     scene.build_plan(doc, objects, result.samples.points, result.status, bpy_scene)
     record(doc, bpy_scene)
     return doc
@@ -53,6 +63,7 @@ def record(doc, bpy_scene):
     settings.connecting_added = int(doc["candidates"].get("connecting", 0))
     settings.seconds = doc["timing"].get("total", 0.0)
     settings.summary = summary_line(doc)
+    settings.verified = False             # a verification was of the plan before
 
 
 def coverage_hint(doc):

@@ -10,7 +10,9 @@ from ..core.candidates import DEFAULT_METHOD, METHODS
 from ..core.covering import SOLVERS
 from ..core.feasible import default_clearance
 from ..core.pipeline import PlanSettings
+from ..core.rough import RoughModel
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, Sensor
+from ..core.simulate import DEFAULT_MAX_RAYS
 from . import target
 from .defaults import BACKEND, PLAN, PRESET, SENSOR, SENSOR_TYPE, TLS_SENSOR
 
@@ -165,6 +167,23 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
                                   description="Distance cost per metre from the home position")
     backend: EnumProperty(name="Ray Casting", items=BACKEND_ITEMS, default="DEFAULT",
                           description="Ray-casting backend")
+    rough_faces: IntProperty(name="Rough Faces", default=0, min=0,
+                             description="Plan on a copy of the target decimated to about this many faces "
+                                         "(triangles; Blender's Decimate, collapse); 0 keeps every face. The "
+                                         "target itself is not changed")
+    rough_noise: FloatProperty(name="Rough Noise", default=0.0, min=0.0, subtype="DISTANCE", unit="LENGTH",
+                               precision=4, step=0.01,
+                               description="Move the copy's vertices along their normals by Gaussian noise of "
+                                           "this sigma (seeded by Seed); 0: none")
+    # verification on a fine model
+    fine_object: PointerProperty(name="Fine Model", type=bpy.types.Object, poll=_is_mesh,
+                                 description="The detailed mesh the plan's scans are simulated on")
+    import_scans: BoolProperty(name="Import Scans", default=False,
+                               description="Add each simulated scan as a point cloud object, Scan_NNN_points, "
+                                           "in the collection \"Scan Points\" inside \"Scan Plan\"")
+    verify_max_rays: IntProperty(name="Rays per View", default=DEFAULT_MAX_RAYS, min=1000, max=100_000_000,
+                                 description="The scan pattern is thinned to at most this many rays a view (the "
+                                             "density test keeps the real angular step)")
     # results
     views: CollectionProperty(type=ScanPlannerView)
     active_view: IntProperty(name="Active View", default=-1, update=_select_active_view)
@@ -175,6 +194,15 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     connecting_added: IntProperty(name="Connecting Views", description="Views added between the components of "
                                   "the candidates' registration graph in the last plan")
     seconds: FloatProperty(name="Time", unit="TIME_ABSOLUTE", subtype="TIME_ABSOLUTE")
+    verified: BoolProperty(name="Verified", description="The last plan has been verified")
+    verified_object: StringProperty(name="Verified Object", description="The fine model of the last verification")
+    verified_fraction: FloatProperty(name="Verified", subtype="FACTOR",
+                                     description="Area fraction of the fine model the simulated scans measure")
+    verified_estimated: FloatProperty(name="Estimated", subtype="FACTOR",
+                                      description="Area fraction the plan estimated it covers")
+    uncovered_regions: IntProperty(name="Uncovered Regions", description="Connected patches not verified")
+    uncovered_area: FloatProperty(name="Uncovered Area", unit="AREA", description="Area not verified")
+    verify_seconds: FloatProperty(name="Verification Time", unit="TIME_ABSOLUTE", subtype="TIME_ABSOLUTE")
     show_frustums: BoolProperty(name="Frustums", default=True, update=_visibility_changed,
                                 description="Show the scanners")
     show_graph: BoolProperty(name="Registration Graph", default=True, update=_visibility_changed,
@@ -229,6 +257,12 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
                             tripod_heights=(self.tripod_height_min, self.tripod_height_max),
                             clearance=None if self.clearance_auto else self.clearance, keep_out=keep_out,
                             scan_area=scan_area).validated()
+
+    def to_rough(self) -> RoughModel:
+        """The rough copy to plan on (Rough Faces, Rough Noise, seeded by Seed), checked."""
+        noise = self.rough_noise
+        noise = float(f"{noise:.6g}") if math.isfinite(noise) else noise    # the float32 property as typed
+        return RoughModel(self.rough_faces or None, noise, self.seed).validated("Rough Faces", "Rough Noise")
 
     def resolved_backend(self, context) -> str:
         if self.backend != "DEFAULT":

@@ -20,28 +20,42 @@ from ..core.plan import dumps, validate_document, view_name
 COLLECTION = "Scan Plan"
 GRAPH = "Registration Graph"
 COVERAGE_ATTRIBUTE = "scan_coverage"
+VERIFIED_ATTRIBUTE = "scan_verified"
+SCAN_POINTS = "Scan Points"     # the collection inside "Scan Plan" of the imported simulated scans
 PLAN_TEXT = "scan_plan.json"
 OWNED = "scan_planner_owned"   # custom property on every object the planner made
-# Colours of sample status 0 not coverable, 1 not covered, 2 covered (linear RGBA).
+# Colours of sample status 0 not coverable, 1 not covered, 2 covered (linear RGBA); verified faces take
+# the covered colour, unverified ones the not covered one.
 STATUS_COLOURS = np.array([(0.35, 0.35, 0.35, 1.0), (0.85, 0.08, 0.05, 1.0), (0.10, 0.65, 0.15, 1.0)])
 
 
 def clear_plan():
-    """Remove everything inside "Scan Plan" (objects and their now unused data); keep other objects."""
+    """Remove everything inside "Scan Plan" (objects and their now unused data, and the "Scan Points"
+    collection); keep other objects."""
     coll = bpy.data.collections.get(COLLECTION)
     if coll is None:
         return
-    for ob in list(coll.all_objects):
-        if not ob.get(OWNED):
-            coll.objects.unlink(ob)   # a user's object linked here too: leave it alone
-            continue
-        data = ob.data
-        bpy.data.objects.remove(ob, do_unlink=True)
-        if data is not None and data.users == 0:
-            if isinstance(data, bpy.types.Camera):
-                bpy.data.cameras.remove(data)
-            elif isinstance(data, bpy.types.Mesh):
-                bpy.data.meshes.remove(data)
+    for c in [coll, *coll.children_recursive]:
+        ours = c == coll or c.name == SCAN_POINTS          # a collection the user made in there stays as it is
+        for ob in list(c.objects):
+            if ob.get(OWNED):
+                _remove_object(ob)
+            elif ours:
+                c.objects.unlink(ob)   # a user's object linked here too: leave it alone
+    points = coll.children.get(SCAN_POINTS)
+    if points is not None and not points.all_objects and not points.children:
+        bpy.data.collections.remove(points)
+
+
+def _remove_object(ob):
+    """Remove one of the planner's objects and its data when nothing else uses it."""
+    data = ob.data
+    bpy.data.objects.remove(ob, do_unlink=True)
+    if data is not None and data.users == 0:
+        if isinstance(data, bpy.types.Camera):
+            bpy.data.cameras.remove(data)
+        elif isinstance(data, bpy.types.Mesh):
+            bpy.data.meshes.remove(data)
 
 
 def plan_collection(scene):
@@ -268,13 +282,93 @@ def paint_coverage(ob, sample_points, sample_status):
         tree.insert(p, i)
     tree.balance()
     face_status = np.array([sample_status[tree.find(c)[1]] for c in centres.tolist()], dtype=np.int64)
+    paint_faces(me, COVERAGE_ATTRIBUTE, face_status)
+
+
+def paint_faces(me, name, face_status):
+    """Corner colour attribute `name` on mesh `me`, each polygon in the STATUS_COLOURS of its status (n_faces,)
+    on all its corners; it becomes the active and render colour (replacing an older one of that name)."""
+    n_faces = len(me.polygons)
     loop_totals = np.empty(n_faces, dtype=np.int64)
     me.polygons.foreach_get("loop_total", loop_totals)
-    colours = STATUS_COLOURS[np.repeat(face_status, loop_totals)].astype(np.float32)
-    if COVERAGE_ATTRIBUTE in me.color_attributes:
-        me.color_attributes.remove(me.color_attributes[COVERAGE_ATTRIBUTE])
-    attr = me.color_attributes.new(COVERAGE_ATTRIBUTE, "FLOAT_COLOR", "CORNER")
+    colours = STATUS_COLOURS[np.repeat(np.asarray(face_status, dtype=np.int64), loop_totals)].astype(np.float32)
+    if name in me.color_attributes:
+        me.color_attributes.remove(me.color_attributes[name])
+    attr = me.color_attributes.new(name, "FLOAT_COLOR", "CORNER")
     attr.data.foreach_set("color", colours.ravel())
     me.color_attributes.active_color = attr
     me.color_attributes.render_color_index = me.color_attributes.active_color_index
     me.update()
+
+
+def paint_verified(ob, polygon_verified):
+    """Corner colour attribute `scan_verified` on `ob`: verified polygons (n_faces,) bool green, others red."""
+    paint_faces(ob.data, VERIFIED_ATTRIBUTE, np.where(np.asarray(polygon_verified, dtype=bool), 2, 1))
+
+
+def build_scan_points(scans, scene=None, radius=0.001):
+    """Replace the "Scan Points" collection's objects (inside "Scan Plan") by one object per simulated scan.
+
+    Parameters
+    ----------
+    scans : list of (view id, points (k, 3) float, world coordinates)
+    radius : float, metres: the radius the points are drawn with (a Mesh to Points modifier; the mesh itself
+        holds only the vertices)
+
+    Returns the objects, `Scan_NNN_points` (meshes of vertices only, custom property `scan_points_view`);
+    without scans the collection is removed (when nothing else is in it).
+    """
+    scene = scene or bpy.context.scene
+    coll = plan_collection(scene)
+    points = coll.children.get(SCAN_POINTS)
+    if points is not None:
+        for ob in list(points.objects):
+            if ob.get(OWNED):
+                _remove_object(ob)
+        if not scans and not points.all_objects and not points.children:
+            bpy.data.collections.remove(points)
+    if not scans:
+        return []
+    if points is None:
+        points = bpy.data.collections.new(SCAN_POINTS)
+        coll.children.link(points)
+    group = _points_nodes()
+    out = []
+    for view_id, xyz in scans:
+        name = f"{view_name(view_id)}_points"
+        xyz = np.ascontiguousarray(xyz, dtype=np.float64).reshape(-1, 3)
+        me = bpy.data.meshes.new(name)
+        me.vertices.add(len(xyz))
+        me.vertices.foreach_set("co", xyz.ravel())
+        me.update()
+        ob = bpy.data.objects.new(name, me)
+        ob["scan_points_view"] = int(view_id)
+        ob[OWNED] = True
+        mod = ob.modifiers.new("Scan Points", "NODES")
+        mod.node_group = group
+        mod[group.interface.items_tree["Radius"].identifier] = float(radius)
+        points.objects.link(ob)
+        out.append(ob)
+    return out
+
+
+POINTS_NODES = "Scan Plan Scan Points"
+
+
+def _points_nodes():
+    """A geometry-node group drawing a mesh's vertices as points of a given radius (made once per file)."""
+    group = bpy.data.node_groups.get(POINTS_NODES)
+    if group is not None:
+        return group
+    group = bpy.data.node_groups.new(POINTS_NODES, "GeometryNodeTree")
+    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    radius = group.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")
+    radius.default_value = 0.001
+    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    nodes, links = group.nodes, group.links
+    source, sink = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
+    to_points = nodes.new("GeometryNodeMeshToPoints")
+    links.new(source.outputs["Geometry"], to_points.inputs["Mesh"])
+    links.new(source.outputs["Radius"], to_points.inputs["Radius"])
+    links.new(to_points.outputs["Points"], sink.inputs["Geometry"])
+    return group

@@ -5,6 +5,7 @@ import os
 import bpy
 import numpy as np
 
+from ..core import rough as rough_mod
 from ..core.errors import PlanInputError
 from ..core.mesh import TargetMesh
 
@@ -96,37 +97,130 @@ def world_triangles(objects, depsgraph=None, with_objects=False):
     for ob in objects:
         if ob.type != "MESH":
             raise PlanInputError(f"object '{ob.name}' is {kind_of(ob)}, not a mesh")
-        evaluated = ob.evaluated_get(depsgraph)
-        me = evaluated.to_mesh()
-        try:
-            me.calc_loop_triangles()
-            co = np.empty(len(me.vertices) * 3, dtype=np.float64)
-            me.vertices.foreach_get("co", co)
-            tri = np.empty(len(me.loop_triangles) * 3, dtype=np.int64)
-            me.loop_triangles.foreach_get("vertices", tri)
-        finally:
-            evaluated.to_mesh_clear()
-        co = co.reshape(-1, 3)
+        co, tri = evaluated_triangles(ob, depsgraph)
         mw = np.array(ob.matrix_world, dtype=np.float64)
         verts.append(co @ mw[:3, :3].T + mw[:3, 3])
-        faces.append(tri.reshape(-1, 3) + offset)
-        owner.append(np.full(len(tri) // 3, len(owner), dtype=np.int64))
+        faces.append(tri + offset)
+        owner.append(np.full(len(tri), len(owner), dtype=np.int64))
         offset += len(co)
     if with_objects:
         return np.concatenate(verts), np.concatenate(faces), np.concatenate(owner)
     return np.concatenate(verts), np.concatenate(faces)
 
 
-def target_mesh(objects, name, source=""):
-    """A validated, cleaned TargetMesh of the objects (`core.mesh_check`): it knows how many objects its
-    triangles came from and which, so that a message can name the object at fault."""
+def _object_triangles(objects, name):
     vertices, faces, face_objects = world_triangles(objects, with_objects=True)
     if len(faces) == 0:
         if len(objects) == 1 and objects[0].name != name:
             raise PlanInputError(f"mesh '{name}' has no faces (object '{objects[0].name}')")
         raise PlanInputError(f"mesh '{name}' has no faces")
+    return vertices, faces, face_objects
+
+
+def target_mesh(objects, name, source=""):
+    """A validated, cleaned TargetMesh of the objects (`core.mesh_check`): it knows how many objects its
+    triangles came from and which, so that a message can name the object at fault."""
+    vertices, faces, face_objects = _object_triangles(objects, name)
     return TargetMesh.from_arrays(vertices, faces, name=name, source=source, objects=len(objects),
                                   face_objects=face_objects, object_names=[ob.name for ob in objects])
+
+
+DECIMATE_METHOD = "blender-decimate-collapse"
+
+
+def rough_target_mesh(objects, name, source="", rough=None, faces_name="rough faces"):
+    """The TargetMesh of a rough copy of the objects (`core.rough`), and the plan's `target.rough` block.
+
+    The objects' world-space triangles (modifiers applied) are copied; each object's copy is welded
+    (`core.rough.weld`) and, with `rough.faces`, decimated by Blender's Decimate modifier (collapse,
+    triangulated, ratio rough.faces / the target's triangles, the same for every object); then the copy is
+    moved by `rough.noise` along its vertex normals (seed `rough.seed`). The objects are never changed.
+    Without an active `rough` this is `target_mesh`, and the block is None.
+
+    Returns
+    -------
+    mesh : TargetMesh
+    block : dict or None, {faces_before, faces_requested, faces, noise, seed, method}
+    """
+    if rough is None or not rough.active:
+        return target_mesh(objects, name, source), None
+    vertices, faces, face_objects = _object_triangles(objects, name)
+    faces_before = len(faces)
+    rough.check_target(faces_before, faces_name)
+    ratio = None if rough.faces is None else rough.faces / faces_before
+    parts, offset = [], 0
+    for k in range(len(objects)):
+        v, f, _ = rough_mod.weld(vertices, faces[face_objects == k])
+        if ratio is not None and ratio < 1 and len(f):
+            v, f = decimate(v, f, ratio)
+        parts.append((v, f + offset, np.full(len(f), k, dtype=np.int64)))
+        offset += len(v)
+    vertices = np.concatenate([p[0] for p in parts])
+    faces = np.concatenate([p[1] for p in parts])
+    face_objects = np.concatenate([p[2] for p in parts])
+    if len(faces) == 0:
+        raise PlanInputError(f"mesh '{name}': no face is left of the rough copy")
+    if rough.noise > 0:
+        vertices, _ = rough_mod.surface_noise(vertices, faces, rough.noise, rough.seed)
+    mesh = TargetMesh.from_arrays(vertices, faces, name=name, source=source, objects=len(objects),
+                                  face_objects=face_objects, object_names=[ob.name for ob in objects])
+    method = DECIMATE_METHOD if rough.faces is not None else "none"
+    return mesh, rough_mod.block(rough, faces_before, len(faces), method)
+
+
+def evaluated_triangles(ob, depsgraph):
+    """The evaluated object's (modifiers applied) local vertices (n, 3) float64 and triangles (m, 3) int64."""
+    evaluated = ob.evaluated_get(depsgraph)
+    me = evaluated.to_mesh()
+    try:
+        me.calc_loop_triangles()
+        co = np.empty(len(me.vertices) * 3, dtype=np.float64)
+        me.vertices.foreach_get("co", co)
+        tri = np.empty(len(me.loop_triangles) * 3, dtype=np.int64)
+        me.loop_triangles.foreach_get("vertices", tri)
+    finally:
+        evaluated.to_mesh_clear()
+    return co.reshape(-1, 3), tri.reshape(-1, 3)
+
+
+def decimate(vertices, faces, ratio):
+    """Triangles decimated by Blender's Decimate modifier (collapse, triangulated) at `ratio`.
+
+    The modifier runs on a temporary object built from the triangles (linked to the scene only while it is
+    evaluated, then removed with its mesh): the triangles are world-space copies, so the user's objects and
+    their modifier stacks are never touched, and the collapse's quadric error is measured in world space.
+
+    Returns
+    -------
+    vertices : (n', 3) float64
+    faces : (m', 3) int64
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    me = bpy.data.meshes.new("scan_planner_rough")
+    ob = None
+    try:
+        me.vertices.add(len(v))
+        me.vertices.foreach_set("co", v.ravel())
+        me.loops.add(f.size)
+        me.loops.foreach_set("vertex_index", f.ravel().astype(np.int32))
+        me.polygons.add(len(f))
+        me.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+        me.update(calc_edges=True)
+        ob = bpy.data.objects.new("scan_planner_rough", me)
+        mod = ob.modifiers.new("Rough", "DECIMATE")
+        mod.decimate_type = "COLLAPSE"
+        mod.ratio = float(min(max(ratio, 0.0), 1.0))
+        mod.use_collapse_triangulate = True
+        bpy.context.scene.collection.objects.link(ob)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        depsgraph.update()
+        co, tri = evaluated_triangles(ob, depsgraph)
+    finally:
+        if ob is not None:
+            bpy.data.objects.remove(ob, do_unlink=True)
+        bpy.data.meshes.remove(me)
+    return co, tri
 
 
 # -- keep-out volumes and the scan area (tls tripod-grid candidates) ---------------------------------------------

@@ -4,6 +4,7 @@ Modules, in pipeline order:
 
 - `mesh`           validated target triangles
 - `mesh_check`     real meshes cleaned (welds, flips, duplicates) and what was found; sheets marked two-sided
+- `rough`          a rough model from a fine one: the settings, the weld and the noise along the normals
 - `geometry`       exact point-triangle distances
 - `sampling`       area-weighted, well-spread surface samples (a sheet on both sides)
 - `sensors`        the three sensor models of the contract and their presets

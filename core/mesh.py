@@ -34,6 +34,9 @@ class TargetMesh:
         Faces of sheets (open pieces whose both sides are surface: a plane, a leaf); all False when not given.
     findings : MeshFindings or None
         What `from_arrays` found and cleaned (None for a mesh built directly).
+    input_faces : (m,) int64 or None
+        The index in `from_arrays`' input triangles of each face (None for a mesh built directly): what maps
+        a result per face back to the source mesh's triangles.
     """
 
     vertices: np.ndarray
@@ -43,6 +46,7 @@ class TargetMesh:
     degenerate_dropped: int = 0
     two_sided: np.ndarray | None = field(default=None, repr=False)
     findings: MeshFindings | None = field(default=None, repr=False)
+    input_faces: np.ndarray | None = field(default=None, repr=False)
     face_areas: np.ndarray = field(init=False, repr=False)
     face_normals: np.ndarray = field(init=False, repr=False)
 
@@ -107,7 +111,8 @@ class TargetMesh:
         checked = check_mesh(v, f[keep], objects=objects, face_objects=face_objects, object_names=object_names,
                              label=label, degenerate=dropped)
         return cls(checked.vertices, checked.faces, name=name, source=source, degenerate_dropped=dropped,
-                   two_sided=checked.two_sided, findings=checked.findings)
+                   two_sided=checked.two_sided, findings=checked.findings,
+                   input_faces=np.flatnonzero(keep)[checked.kept])
 
     @property
     def area(self) -> float:

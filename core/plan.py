@@ -402,6 +402,17 @@ def _check_blocks(doc):
     _field(t, "target", "bbox_max", _point)
     _field(t, "target", "scale", _number, 0, lo_open=True)
     _field(t, "target", "degenerate_faces_dropped", _whole, required=False)
+    rough = _field(t, "target", "rough", _object, required=False)
+    if rough is not None:                 # a plan made on a rough copy of the target (core/rough.py)
+        for key in ("faces_requested", "faces", "noise"):
+            if key not in rough:
+                raise PlanFormatError(f"view plan is missing the key 'target.rough.{key}'")
+        _field(rough, "target.rough", "faces_before", _whole, required=False)
+        _field(rough, "target.rough", "faces_requested", _whole, 1, nullable=True)
+        _field(rough, "target.rough", "faces", _whole)
+        _field(rough, "target.rough", "noise", _number, 0)
+        _field(rough, "target.rough", "seed", _whole, required=False)
+        _field(rough, "target.rough", "method", _text, required=False)
 
     _check_sensor(_block(doc, "sensor"))
 

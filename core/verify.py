@@ -78,9 +78,10 @@ def _box(lo, hi):
     return "[" + ", ".join(f"{x:.4g}" for x in lo) + "]..[" + ", ".join(f"{x:.4g}" for x in hi) + "]"
 
 
-def check_overlap(doc, mesh) -> None:
+def check_overlap(doc, mesh, hint: str = "see --scale") -> None:
     """Refuse a fine mesh whose bounding box misses the plan target's, or whose size differs from it by more
-    than SIZE_FACTOR (different units or place), with both boxes in the message (PlanInputError)."""
+    than SIZE_FACTOR (different units or place), with both boxes in the message (PlanInputError; `hint` says
+    what to change: the command line's --scale, the object's scale in Blender)."""
     t = doc["target"]
     p_lo, p_hi = np.asarray(t["bbox_min"], dtype=np.float64), np.asarray(t["bbox_max"], dtype=np.float64)
     f_lo, f_hi = mesh.bbox_min, mesh.bbox_max
@@ -89,11 +90,11 @@ def check_overlap(doc, mesh) -> None:
     tol = 1e-6 * max(p_size, f_size)
     if np.any(f_lo > p_hi + tol) or np.any(p_lo > f_hi + tol):
         raise PlanInputError(f"the fine mesh does not overlap the plan's target (different units or place? "
-                             f"see --scale): {boxes}")
+                             f"{hint}): {boxes}")
     ratio = f_size / p_size if p_size > 0 else math.inf
     if not 1 / SIZE_FACTOR <= ratio <= SIZE_FACTOR:
         raise PlanInputError(f"the fine mesh is {ratio:.3g} times the size of the plan's target (different units? "
-                             f"see --scale): {boxes}")
+                             f"{hint}): {boxes}")
 
 
 def face_sides(mesh):

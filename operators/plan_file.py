@@ -11,15 +11,21 @@ from ..core.plan import dumps, load_document, validate_document, write_atomic
 from .poll import check
 
 
+def plan_present():
+    """Whether the scene holds a plan (its text datablock and registration graph), without reading it."""
+    text = bpy.data.texts.get(scene.PLAN_TEXT)
+    graph = bpy.data.objects.get(scene.GRAPH)
+    return text is not None and graph is not None and bool(graph.get(scene.OWNED))
+
+
 def current_document():
     """The scene's plan (kept as a text datablock when it was built), or None when there is no plan.
 
     Raises PlanFormatError when that text was edited into something that is not JSON.
     """
-    text = bpy.data.texts.get(scene.PLAN_TEXT)
-    graph = bpy.data.objects.get(scene.GRAPH)
-    if text is None or graph is None or not graph.get(scene.OWNED):
+    if not plan_present():
         return None
+    text = bpy.data.texts[scene.PLAN_TEXT]
     try:
         return json.loads(text.as_string())
     except (ValueError, RecursionError):

@@ -45,6 +45,11 @@ class SCANPLANNER_PT_target(_Sidebar, bpy.types.Panel):
                 layout.label(text="The mesh has no faces", icon="ERROR")
             else:
                 col.label(text=f"{mesh_area(ob):.4g} m² (world space)")
+        s = context.scene.scan_planner
+        col = layout.column(align=True)
+        col.use_property_split = True
+        col.prop(s, "rough_faces")
+        col.prop(s, "rough_noise")
 
 
 def mesh_area(ob):
@@ -169,6 +174,33 @@ class SCANPLANNER_PT_results(_Sidebar, bpy.types.Panel):
         row.prop(s, "show_labels", toggle=True)
 
 
+class SCANPLANNER_PT_verification(_Sidebar, bpy.types.Panel):
+    bl_label = "Verification"
+    bl_parent_id = "SCANPLANNER_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.scan_planner
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(s, "fine_object")
+        layout.prop(s, "verify_max_rays")
+        layout.prop(s, "import_scans")
+        row = layout.row()
+        row.scale_y = 1.2
+        row.operator("scan_planner.verify", icon="CHECKMARK")
+        if not s.verified:
+            return
+        col = layout.column(align=True)
+        col.label(text=f"Verified {100 * s.verified_fraction:.1f}% of {s.verified_object}", icon="CHECKMARK")
+        col.label(text=f"Estimated {100 * s.verified_estimated:.1f}%")
+        area = s.uncovered_area
+        shown = f"{area:.3g} m²" if area >= 1e-3 else f"{1e4 * area:.3g} cm²"
+        col.label(text=f"{s.uncovered_regions} uncovered regions, {shown}",
+                  icon="ERROR" if s.uncovered_regions else "NONE")
+        col.label(text=f"{s.verify_seconds:.2f} s")
+
+
 class SCANPLANNER_PT_plan_file(_Sidebar, bpy.types.Panel):
     bl_label = "Plan File"
     bl_parent_id = "SCANPLANNER_PT_main"
@@ -181,4 +213,5 @@ class SCANPLANNER_PT_plan_file(_Sidebar, bpy.types.Panel):
 
 
 classes = (SCANPLANNER_PT_main, SCANPLANNER_PT_target, SCANPLANNER_PT_sensor, SCANPLANNER_PT_candidates,
-           SCANPLANNER_PT_solver, SCANPLANNER_UL_views, SCANPLANNER_PT_results, SCANPLANNER_PT_plan_file)
+           SCANPLANNER_PT_solver, SCANPLANNER_UL_views, SCANPLANNER_PT_results, SCANPLANNER_PT_verification,
+           SCANPLANNER_PT_plan_file)

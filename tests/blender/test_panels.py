@@ -42,7 +42,7 @@ def panel_classes(ext):
 
 def test_panels_live_in_the_scan_plan_tab(registered):
     panels = [c for c in panel_classes(registered) if issubclass(c, bpy.types.Panel)]
-    assert len(panels) == 7
+    assert len(panels) == 8
     for cls in panels:
         registered_cls = getattr(bpy.types, cls.__name__)
         assert registered_cls.bl_space_type == "VIEW_3D" and registered_cls.bl_region_type == "UI"
@@ -50,10 +50,10 @@ def test_panels_live_in_the_scan_plan_tab(registered):
     children = [c for c in panels if getattr(c, "bl_parent_id", "")]
     assert {c.bl_parent_id for c in children} == {"SCANPLANNER_PT_main"}
     assert {c.bl_label for c in children} == {"Target", "Sensor", "Sampling and Candidates", "Solver", "Results",
-                                              "Plan File"}
+                                              "Verification", "Plan File"}
 
 
-@pytest.mark.parametrize("situation", ["empty", "mesh", "tls", "planned", "camera"])
+@pytest.mark.parametrize("situation", ["empty", "mesh", "tls", "planned", "verified", "camera"])
 def test_draw_uses_only_existing_names(registered, situation):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -61,10 +61,14 @@ def test_draw_uses_only_existing_names(registered, situation):
         bpy.ops.mesh.primitive_monkey_add(size=0.25)
     if situation == "tls":
         scene.scan_planner.preset = "phase-shift-tls"
-    if situation == "planned":
+    if situation in ("planned", "verified"):
         scene.scan_planner.samples, scene.scan_planner.candidates = 300, 150
         scene.scan_planner.solver = "best"
         bpy.ops.scan_planner.plan()
+    if situation == "verified":
+        scene.scan_planner.fine_object = bpy.context.active_object      # the target itself, as the fine model
+        scene.scan_planner.verify_max_rays = 20_000
+        assert bpy.ops.scan_planner.verify() == {"FINISHED"}
     if situation == "camera":
         cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
         scene.collection.objects.link(cam)
@@ -92,14 +96,18 @@ def test_draw_uses_only_existing_names(registered, situation):
         assert "Cam is not a mesh" in labels
     if situation == "planned":
         assert any(t.endswith("proven optimal") or "more than the optimum" in t for t in labels)
+    if situation == "verified":
+        assert any(t.startswith("Verified ") and t.endswith("% of Suzanne") for t in labels)
+        assert any(" uncovered regions, " in t for t in labels)
 
 
 def test_disabled_buttons_say_why(registered):
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    # No plan: Clear, Export, Select View and Look Through are disabled, each with its reason.
+    # No plan: Clear, Export, Select View, Verify and Look Through are disabled, each with its reason.
     for op, reason in ((bpy.ops.scan_planner.clear, "There is no plan to clear"),
                        (bpy.ops.scan_planner.export_plan, "There is no plan to export"),
                        (bpy.ops.scan_planner.select_view, "There is no plan"),
+                       (bpy.ops.scan_planner.verify, "There is no plan to verify"),
                        (bpy.ops.scan_planner.look_through, "Select a planned view first")):
         assert not op.poll()
         with pytest.raises(RuntimeError, match=reason):
