@@ -243,11 +243,34 @@ def _build_graph(doc, edges, diag):
 TUBES = "Scan Plan Graph Tubes"
 
 
-def _tube_nodes():
-    """A geometry-node group turning edges into round tubes of a given radius (made once per file)."""
-    group = bpy.data.node_groups.get(TUBES)
+def _radius_nodes(name, build):
+    """The geometry-node group `name` (Geometry and Radius in, Geometry out), made once per file:
+    `build(nodes, links, source, sink)` adds what lies between its input and output."""
+    group = bpy.data.node_groups.get(name)
     if group is not None:
         return group
+    group = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    radius = group.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")
+    radius.default_value = 0.001
+    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    build(group.nodes, group.links, group.nodes.new("NodeGroupInput"), group.nodes.new("NodeGroupOutput"))
+    return group
+
+
+def _tube_nodes():
+    """A geometry-node group turning edges into round tubes of a given radius."""
+    def build(nodes, links, source, sink):
+        to_curve = nodes.new("GeometryNodeMeshToCurve")
+        circle = nodes.new("GeometryNodeCurvePrimitiveCircle")
+        circle.inputs["Resolution"].default_value = 8
+        to_mesh = nodes.new("GeometryNodeCurveToMesh")
+        links.new(source.outputs["Geometry"], to_curve.inputs["Mesh"])
+        links.new(source.outputs["Radius"], circle.inputs["Radius"])
+        links.new(to_curve.outputs["Curve"], to_mesh.inputs["Curve"])
+        links.new(circle.outputs["Curve"], to_mesh.inputs["Profile Curve"])
+        links.new(to_mesh.outputs["Mesh"], sink.inputs["Geometry"])
+    return _radius_nodes(TUBES, build)
     group = bpy.data.node_groups.new(TUBES, "GeometryNodeTree")
     group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
     radius = group.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")
@@ -356,10 +379,13 @@ POINTS_NODES = "Scan Plan Scan Points"
 
 
 def _points_nodes():
-    """A geometry-node group drawing a mesh's vertices as points of a given radius (made once per file)."""
-    group = bpy.data.node_groups.get(POINTS_NODES)
-    if group is not None:
-        return group
+    """A geometry-node group drawing a mesh's vertices as points of a given radius."""
+    def build(nodes, links, source, sink):
+        to_points = nodes.new("GeometryNodeMeshToPoints")
+        links.new(source.outputs["Geometry"], to_points.inputs["Mesh"])
+        links.new(source.outputs["Radius"], to_points.inputs["Radius"])
+        links.new(to_points.outputs["Points"], sink.inputs["Geometry"])
+    return _radius_nodes(POINTS_NODES, build)
     group = bpy.data.node_groups.new(POINTS_NODES, "GeometryNodeTree")
     group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
     radius = group.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")

@@ -26,15 +26,23 @@ def kind_of(ob):
     return f"{'an' if kind[0] in 'aeiou' else 'a'} {kind}"
 
 
-def check_mesh_file(path, object_name=None):
-    """Refuse a missing file or an unsupported extension before anything is imported."""
+def check_file(path, role=""):
+    """The lower-case extension of a mesh file Blender can import; refuses a missing file, a folder or an
+    unsupported type, naming the file's `role` ('keep-out', 'scan area') when it has one."""
+    what = f"{role} file" if role else "file"
     if not os.path.exists(path):
-        raise PlanInputError(f"no such file: {path}")
+        raise PlanInputError(f"no such {what}: {path}")
     if not os.path.isfile(path):
-        raise PlanInputError(f"not a file: {path}")
+        raise PlanInputError(f"not a {what}: {path}")
     ext = os.path.splitext(path)[1].lower()
     if ext not in SUPPORTED:
-        raise PlanInputError(f"unsupported file type '{ext or path}' (supported: {', '.join(SUPPORTED)})")
+        raise PlanInputError(f"unsupported {what} type '{ext or path}' (supported: {', '.join(SUPPORTED)})")
+    return ext
+
+
+def check_mesh_file(path, object_name=None):
+    """Refuse a missing file or an unsupported extension before anything is imported."""
+    ext = check_file(path)
     if ext == ".blend" and not object_name:
         raise PlanInputError("a .blend target needs --object NAME")
 
@@ -251,13 +259,7 @@ def read_volume_file(path, role, scale=1.0, join=False):
     The file is read with the target's importers (a .blend: all its objects); the objects it brings are
     removed again, so the scene is as it was. Objects that are not meshes (a glTF's empties) are skipped.
     """
-    if not os.path.exists(path):
-        raise PlanInputError(f"no such {role} file: {path}")
-    if not os.path.isfile(path):
-        raise PlanInputError(f"{role} file {path} is not a file")
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in SUPPORTED:
-        raise PlanInputError(f"unsupported {role} file type '{ext or path}' (supported: {', '.join(SUPPORTED)})")
+    ext = check_file(path, role)
     before, meshes_before = set(bpy.data.objects), set(bpy.data.meshes)
     try:
         if ext == ".blend":

@@ -91,7 +91,7 @@ for _p in (ROOT, HERE):
     if _p not in sys.path:
         sys.path.insert(0, _p)     # a benchmark script: core as a top-level package, and its sibling modules
 
-from scale import _run_child, fmt_s, make_caster, peak_mb, table
+from scale import _run_child, code_state, fmt_s, make_caster, peak_mb, table
 
 # scene: (mesh file or generator, sensor preset, candidate method)
 SCENES = {
@@ -116,21 +116,6 @@ FULL = [name for name in CASES if name not in QUICK]
 METHODS = ("straightforward", "culling", "occlusion", "hierarchical")
 # issue 10's targets: (case, backend) -> seconds the hierarchical method is to stay under
 TARGETS = {("bunny-10000", "bvh"): 20.0, ("floor-20000", "embree"): 5.0}
-
-
-def code_state():
-    """The commit and the core/ files that differ from it in the working tree (others edit it meanwhile)."""
-    import subprocess
-
-    def git(*a):
-        try:
-            return subprocess.run(["git", "-C", ROOT, *a], check=False, capture_output=True, text=True,
-                                  timeout=20).stdout
-        except (OSError, subprocess.SubprocessError):
-            return ""
-    return {"commit": git("rev-parse", "--short", "HEAD").strip() or "unknown (not a git checkout)",
-            "core_modified": [line[3:] for line in git("status", "--porcelain", "--", "core").splitlines()
-                              if len(line) > 3]}
 
 
 def load_scene(scene: str, data: str):

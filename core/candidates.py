@@ -170,12 +170,6 @@ def _least_aligned_axis(vectors):
     return np.eye(3)[np.argmin(np.abs(vectors), axis=1)]
 
 
-def footprint_normals(points, normals, weights, radius, chunk: int = 1_000_000, should_cancel=None,
-                      progress=None):
-    """(n, 3) unit area-weighted mean normal of the samples within `radius` of each sample (footprint_frames)."""
-    return footprint_frames(points, normals, weights, radius, chunk, should_cancel, progress)[0]
-
-
 def rolled(position, direction, tangent, rolls: int):
     """Each view `rolls` times, turned about its axis in equal steps from `tangent` as up.
 

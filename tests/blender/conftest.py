@@ -5,6 +5,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+import types
 
 import bpy  # noqa: F401  (the tier needs the real module; failing to import it is a failure)
 import numpy as np
@@ -102,3 +103,22 @@ def pytest_unconfigure(config):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_exit_status["code"])
+
+
+def ui_event(kind):
+    """An event as a modal operator's modal() reads it: its type only (the wheel has no event loop)."""
+    return types.SimpleNamespace(type=kind, value="PRESS")
+
+
+def as_in_ui(base):
+    """The job operator class `base` as Blender's UI runs it: modal on a window (the wheel is in background
+    mode), and INVOKE_DEFAULT reaching invoke (the wheel runs it as execute, having no event state)."""
+    class InUI(base):
+        def _is_modal(self, context):
+            return context.window is not None
+
+        def execute(self, context):
+            return self.invoke(context, None)
+
+    InUI.__name__ = InUI.__qualname__ = base.__name__ + "_in_ui"
+    return InUI

@@ -16,6 +16,14 @@ def snapshot():
             [v.name for v in s.views], s.summary)
 
 
+def user_visible():
+    """What a user would see change: objects and their data, collections, colour attributes, texts."""
+    return (sorted((ob.name, ob.type, tuple(round(c, 6) for c in ob.location)) for ob in bpy.data.objects),
+            sorted(c.name for c in bpy.data.collections),
+            sorted((me.name, tuple(a.name for a in me.color_attributes)) for me in bpy.data.meshes),
+            sorted(t.name for t in bpy.data.texts))
+
+
 def scene_problem(doc):
     """What is wrong with the scene built from `doc` ('' when nothing): one scanner per view with a finite
     rotation and position, the registration graph's vertices the views and its edges on them, the views

@@ -8,7 +8,8 @@ import types
 import bpy
 import pytest
 
-from conftest import module
+from conftest import as_in_ui, module, ui_event as event
+from scene_checks import user_visible
 
 
 @pytest.fixture
@@ -25,12 +26,6 @@ def suzanne(registered):
     return ob
 
 
-def snapshot():
-    """What a user would see change: objects and their data, collections, colour attributes, texts."""
-    return (sorted((ob.name, ob.type, tuple(round(c, 6) for c in ob.location)) for ob in bpy.data.objects),
-            sorted(c.name for c in bpy.data.collections),
-            sorted((me.name, tuple(a.name for a in me.color_attributes)) for me in bpy.data.meshes),
-            sorted(t.name for t in bpy.data.texts))
 
 
 def test_plan_builds_the_contract_scene_and_records_results(suzanne):
@@ -85,16 +80,16 @@ def test_export_then_import_gives_the_same_plan(suzanne, tmp_path):
 ])
 def test_refused_import_changes_nothing(suzanne, tmp_path, content, message):
     bpy.ops.scan_planner.plan()
-    before = snapshot()
+    before = user_visible()
     path = tmp_path / "bad.json"
     path.write_text(content)
     with pytest.raises(RuntimeError, match=message):       # an ERROR report raises in a script call
         bpy.ops.scan_planner.import_plan(filepath=str(path))
-    assert snapshot() == before
+    assert user_visible() == before
 
 
 def test_plan_refusals_change_nothing(suzanne):
-    before = snapshot()
+    before = user_visible()
     bpy.context.view_layer.objects.active = bpy.data.objects["User Empty"]
     with pytest.raises(RuntimeError, match="Active object 'User Empty' is an empty, not a mesh"):
         bpy.ops.scan_planner.plan()
@@ -112,16 +107,16 @@ def test_plan_refusals_change_nothing(suzanne):
     with pytest.raises(RuntimeError, match="Switch to Object Mode"):
         bpy.ops.scan_planner.plan()
     bpy.ops.object.mode_set(mode="OBJECT")
-    assert snapshot() == before
+    assert user_visible() == before
 
 
 def test_bad_settings_are_reported(suzanne):
     s = bpy.context.scene.scan_planner
     s.range_min, s.range_max = 0.5, 0.2
-    before = snapshot()
+    before = user_visible()
     with pytest.raises(RuntimeError, match="range must satisfy 0 <= MIN < MAX"):
         bpy.ops.scan_planner.plan()
-    assert snapshot() == before
+    assert user_visible() == before
 
 
 def test_cancelled_planning_leaves_the_scene_unchanged(registered, suzanne):
@@ -130,7 +125,7 @@ def test_cancelled_planning_leaves_the_scene_unchanged(registered, suzanne):
     import time
     planning = module(registered, "addon.planning")
     job_mod = module(registered, "addon.job")
-    before = snapshot()
+    before = user_visible()
     settings = bpy.context.scene.scan_planner
     settings.samples, settings.candidates = 6000, 3000        # long enough to be cancelled mid-way
     mesh, caster = planning.prepare([suzanne], "Suzanne", "", "bvh")
@@ -144,7 +139,7 @@ def test_cancelled_planning_leaves_the_scene_unchanged(registered, suzanne):
     assert not worker.is_alive()
     assert job.error == "cancelled" and job.result is None
     assert 0 < job.progress < 1 and job.text
-    assert snapshot() == before
+    assert user_visible() == before
 
 
 def test_presets_fill_parameters_and_edits_mark_custom(registered, suzanne):
@@ -208,21 +203,12 @@ def test_tls_plan_from_the_sidebar_settings(suzanne):
 # holds the operator in window.modal_operators. The test then calls that instance's modal() with the events
 # Blender would send it: a stand-in carrying the event's type, the only thing modal() reads.
 
-def event(kind):
-    return types.SimpleNamespace(type=kind, value="PRESS")
-
-
 @pytest.fixture
 def plan_in_ui(registered):
     """scan_planner.plan as Blender's UI runs it, for one test; then the add-on's own operator again."""
     base = module(registered, "operators.plan").SCANPLANNER_OT_plan_scan
 
-    class SCANPLANNER_OT_plan_scan_in_ui(base):
-        def _is_modal(self, context):
-            return context.window is not None       # as in Blender's UI; the wheel is in background mode
-
-        def execute(self, context):
-            return self.invoke(context, None)        # the wheel runs INVOKE_DEFAULT as execute (no event state)
+    SCANPLANNER_OT_plan_scan_in_ui = as_in_ui(base)
 
     def swap(old, new):
         bpy.utils.unregister_class(old)
@@ -268,13 +254,13 @@ def test_invoked_in_background_mode_plan_runs_blocking(suzanne):
 def test_modal_plan_steps_on_timer_events_until_finished(plan_in_ui, suzanne):
     s = bpy.context.scene.scan_planner
     s.samples, s.candidates = 2000, 1000
-    before = snapshot()
+    before = user_visible()
     plan_in_ui.use_ui()
     op = invoke_modal()
     assert plan_in_ui.base._is_modal(op, bpy.context) is False    # the add-on's own: blocking in background
     assert op.thread.ident is not None and op.thread.daemon
     assert op.modal(bpy.context, event("MOUSEMOVE")) == {"PASS_THROUGH"}     # the UI keeps working meanwhile
-    assert snapshot() == before                                   # nothing is built while the worker runs
+    assert user_visible() == before                                   # nothing is built while the worker runs
     result, seen = timer_steps(op)
     assert result == {"FINISHED"}
     assert len(seen) >= 3 and seen == sorted(seen) and seen[0] < seen[-1]
@@ -287,7 +273,7 @@ def test_modal_plan_steps_on_timer_events_until_finished(plan_in_ui, suzanne):
 def test_esc_cancels_the_modal_plan_and_leaves_the_scene_as_it_was(plan_in_ui, suzanne):
     assert bpy.ops.scan_planner.plan() == {"FINISHED"}                # an earlier plan, which must survive
     s = bpy.context.scene.scan_planner
-    before, views_before = snapshot(), [(v.name, v.coverage_after) for v in s.views]
+    before, views_before = user_visible(), [(v.name, v.coverage_after) for v in s.views]
     s.samples, s.candidates = 6000, 3000                              # long enough to be cancelled mid-way
     plan_in_ui.use_ui()
     op = invoke_modal()
@@ -301,19 +287,19 @@ def test_esc_cancels_the_modal_plan_and_leaves_the_scene_as_it_was(plan_in_ui, s
     assert time.monotonic() - pressed < 10
     assert op.job.error == "cancelled" and op.job.result is None     # stopped by the request, not finished
     assert op.timer is None and not op.thread.is_alive()
-    assert snapshot() == before
+    assert user_visible() == before
     assert [(v.name, v.coverage_after) for v in s.views] == views_before
 
 
 def test_esc_just_after_the_worker_finished_still_cancels(plan_in_ui, suzanne):
     """Esc pressed between the worker's end and the next timer step: the finished plan is dropped."""
-    before = snapshot()
+    before = user_visible()
     plan_in_ui.use_ui()
     op = invoke_modal()
     op.thread.join(timeout=300)
     assert op.job.result is not None and op.job.error is None
     assert op.modal(bpy.context, event("ESC")) == {"CANCELLED"}
-    assert snapshot() == before and len(bpy.context.scene.scan_planner.views) == 0
+    assert user_visible() == before and len(bpy.context.scene.scan_planner.views) == 0
 
 
 def test_blender_ending_the_modal_plan_stops_its_worker(plan_in_ui, suzanne):

@@ -6,7 +6,6 @@ import json
 import math
 import os
 import time
-import types
 
 import bpy
 import jsonschema
@@ -14,7 +13,7 @@ import numpy as np
 import pytest
 from mathutils.bvhtree import BVHTree
 
-from conftest import ROOT, module, run_cli
+from conftest import ROOT, as_in_ui, module, run_cli, ui_event as event
 
 with open(os.path.join(ROOT, "schema", "view-plan-1.json"), encoding="utf-8") as _fh:
     SCHEMA = jsonschema.Draft202012Validator(json.load(_fh))
@@ -338,20 +337,11 @@ def test_a_fine_model_elsewhere_is_refused_and_nothing_changes(planned):
 # event loop): the real operator registered again with the UI's two differences, invoked on the real window,
 # and its modal() called with the events Blender would send.
 
-def event(kind):
-    return types.SimpleNamespace(type=kind, value="PRESS")
-
-
 @pytest.fixture
 def verify_in_ui(registered):
     base = module(registered, "operators.verify").SCANPLANNER_OT_verify
 
-    class SCANPLANNER_OT_verify_in_ui(base):
-        def _is_modal(self, context):
-            return context.window is not None
-
-        def execute(self, context):
-            return self.invoke(context, None)
+    SCANPLANNER_OT_verify_in_ui = as_in_ui(base)
 
     bpy.utils.unregister_class(base)
     bpy.utils.register_class(SCANPLANNER_OT_verify_in_ui)

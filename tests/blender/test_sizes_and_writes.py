@@ -16,7 +16,7 @@ import bpy
 import pytest
 
 from conftest import CLI, ROOT, module
-from test_operators import snapshot
+from scene_checks import user_visible as snapshot
 
 SMALL = ["--scale", "0.1", "--samples", "300", "--candidates", "100", "--quiet"]
 OPTIONS = {"--out": "plan.json", "--blend": "plan.blend", "--render": "plan.png", "--dump-matrix": "matrix.npz"}

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli, write_obj
+from scene_checks import user_visible
 
 # An 8 x 5 x 2.6 m room (inward normals) and boxes (outward): vertices (8, 3) and faces (12, 3).
 BOX_FACES = [(0, 1, 3), (0, 3, 2), (4, 6, 7), (4, 7, 5), (0, 4, 5), (0, 5, 1), (2, 3, 7), (2, 7, 6),
@@ -160,11 +161,6 @@ def room(registered):
     return ob
 
 
-def snapshot():
-    return (sorted((ob.name, ob.type, tuple(round(c, 6) for c in ob.location)) for ob in bpy.data.objects),
-            sorted(c.name for c in bpy.data.collections),
-            sorted((me.name, tuple(a.name for a in me.color_attributes)) for me in bpy.data.meshes),
-            sorted(t.name for t in bpy.data.texts))
 
 
 def plan_doc():
@@ -232,8 +228,8 @@ def test_sidebar_bad_input_cancels_and_changes_nothing(room, case, message):
         bpy.context.view_layer.objects.active = low
     elif case == "clearance":
         s.clearance_auto, s.clearance = False, 4.0
-    before = snapshot()
+    before = user_visible()
     with pytest.raises(RuntimeError, match=message):     # an ERROR report; the operator returned {'CANCELLED'}
         bpy.ops.scan_planner.plan()
-    assert snapshot() == before
+    assert user_visible() == before
     assert "Scan Plan" not in bpy.data.collections and len(s.views) == 0

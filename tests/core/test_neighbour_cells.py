@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from core.candidates import OPPOSITE, footprint_normals
+from core.candidates import OPPOSITE, footprint_frames
 from core.sampling import NeighbourCells
 
 
@@ -38,4 +38,4 @@ def test_footprint_normals_equal_the_weighted_mean_over_all_pairs(radius):
     near &= normals @ normals.T > OPPOSITE              # the back of a sheet is not the same surface
     expected = (near * weights[None]) @ normals
     expected /= np.linalg.norm(expected, axis=1)[:, None]
-    np.testing.assert_allclose(footprint_normals(points, normals, weights, radius), expected, atol=1e-12)
+    np.testing.assert_allclose(footprint_frames(points, normals, weights, radius)[0], expected, atol=1e-12)
