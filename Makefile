@@ -33,10 +33,11 @@ $(LTS_STAMP): requirements-lts.txt
 test-lts: $(LTS_STAMP)
 	$(LTS_PY) -m pytest -q tests/blender
 
-# dist/scan_planner-<version>.zip, built by Blender's own extension builder.
+# dist/scan_planner-<version>.zip (any platform, no wheels) and dist/scan_planner-<version>-<platform>.zip for
+# linux_x64, windows_x64, macos_arm64, macos_x64 bundling the accelerators' wheels (downloaded into build/wheels),
+# built by Blender's own extension builder; see tools/build_extension.py.
 extension: $(STAMP)
-	mkdir -p dist
-	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir dist
+	$(PY) tools/build_extension.py --builder $(BLENDER_EXT) --output-dir dist
 
 test-core: $(STAMP)
 	$(PY) -m pytest -q tests/core
@@ -51,4 +52,4 @@ validate: $(STAMP)
 	$(PY) $(BLENDER_EXT) validate .
 
 clean:
-	rm -rf out dist .pytest_cache
+	rm -rf out dist build .pytest_cache

@@ -1,6 +1,9 @@
 """Settings and results in the PropertyGroup `scene.scan_planner`, and the add-on preferences."""
 
+import importlib.metadata
 import math
+import os
+import sys
 
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
@@ -295,10 +298,29 @@ class ScanPlannerPreferences(bpy.types.AddonPreferences):
         layout = self.layout
         layout.prop(self, "default_backend")
         layout.prop(self, "default_preset")
-        from ..core.covering.exact import highs_status
-        from ..core.raycast import embree_status
-        for ok, message in (embree_status(), highs_status()):
-            layout.label(text=message if ok else message.split(";")[0], icon="CHECKMARK" if ok else "INFO")
+        for ok, text in accelerator_lines():
+            layout.label(text=text, icon="CHECKMARK" if ok else "INFO")
+
+
+def accelerator_lines():
+    """The preferences' line on each optional accelerator, Embree then HiGHS: (available, text). An available one
+    names the version found and where: this extension's own wheels (a platform zip bundles them; Blender installs
+    them into its extensions' site-packages, `extensions/.local`, when the extension is enabled) or another
+    site-packages folder of Blender's Python."""
+    from ..core.covering.exact import highs_status
+    from ..core.raycast import embree_status
+    wheels = os.path.realpath(bpy.utils.user_resource("EXTENSIONS", path=".local"))
+    lines = []
+    for (ok, message), module in ((embree_status(), "embreex"), (highs_status(), "highspy")):
+        if not ok:
+            lines.append((False, message.split(";")[0]))
+            continue
+        folder = os.path.dirname(os.path.dirname(os.path.realpath(sys.modules[module].__file__)))
+        where = "this extension's wheels" if folder.startswith(wheels + os.sep) else folder
+        lines.append((True, f"{message}: {module} {importlib.metadata.version(module)} from {where}"))
+    return lines
+
+
 
 
 classes = (ScanPlannerView, ScanPlannerSettings, ScanPlannerPreferences)
