@@ -4,27 +4,31 @@ In a floor of rooms most (scanner, patch) pairs that pass the cheap tests lie
 behind a wall, and each of their samples used to cost a visibility ray that
 then hit the wall (10.3 M rays for 2.9 M measurable pairs at 10,000 x 1,500).
 Here one probe ray per (position, patch) block, from the position to the
-patch's centre, finds what is in between; when it hits a planar polygon (a
-triangle, or two coplanar triangles forming a convex quad) that the whole
-shaft crosses, no sample of the patch is visible from anywhere in the cell and
-the block is dropped before its samples are expanded. The proof is exact and
-geometric (Low & Lastra's "total occlusion", without their probabilistic
-estimate: the probe only proposes the occluder):
+patch's centre, finds what is in between; when it hits a planar region (the
+coplanar triangles joined to the one hit by shared edges: a wall's face around
+its doorway, a table top) that the whole shaft crosses, no sample of the patch
+is visible from anywhere in the cell and the block is dropped before its
+samples are expanded. The proof is exact and geometric (Low & Lastra's "total
+occlusion", without their probabilistic estimate: the probe only proposes the
+occluder):
 
 - the cell's sphere (the position, grown by the baseline for a triangulation
-  camera) lies strictly on one side of the polygon's plane, and the patch's
+  camera) lies strictly on one side of the region's plane, and the patch's
   bounding sphere more than epsilon on the other, so every segment crosses the
   plane, and not within epsilon of its sample;
-- where the probe crosses the plane, the polygon holds the disc of radius
-  r(l) / cos(theta) around the crossing, r(l) the largest radius of the
-  cell-to-patch shaft at that point of the axis (its hull lies within the
-  linear radius from the cell's radius to the patch's, widened by their sum
-  over the axis length), theta the angle between the axis and the normal:
-  every segment of the shaft crosses the plane inside the polygon.
+- where the probe crosses the plane, inside the region, no boundary edge of the
+  region comes within r(l) / cos(theta) of the crossing, r(l) the largest
+  radius of the cell-to-patch shaft at that point of the axis (its hull lies
+  within the linear radius from the cell's radius to the patch's, widened by
+  their sum over the axis length), theta the angle between the axis and the
+  normal: the disc the shaft cuts from the plane holds a point of the region
+  and meets none of its boundary, so it lies inside, and every segment of the
+  shaft crosses the plane there.
 
 Cost: one probe ray per distinct (position, patch) block that passes the
-patch culling, and O(1) per probe; blocks not proven are left to the per-pair
-rays, so the matrix is the per-pair definition's.
+patch culling, and per probe the distances to its region's boundary edges;
+blocks not proven are left to the per-pair rays, so the matrix is the per-pair
+definition's.
 """
 
 from __future__ import annotations
@@ -36,82 +40,85 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Occluders:
-    """The convex planar polygon each triangle belongs to: itself, or the quad it forms with a neighbour.
+    """The planar region each triangle belongs to: the union of the coplanar triangles joined to it by
+    shared edges (a wall's face around its doorway, a floor), and the region's boundary edges.
 
     Attributes
     ----------
-    polygon : (m, 4, 3) float64, vertices in the triangle's winding (a triangle repeats its last vertex)
-    normal : (m, 3) float64, offset : (m,) float64, the plane n . x = offset
+    normal : (m, 3) float64, offset : (m,) float64, each triangle's plane n . x = offset
+    region : (m,) int64, each triangle's region
+    edge_start : (r + 1,) int64, each region's run of `edges`
+    edges : (e, 2, 3) float64, the regions' boundary edges: edges of exactly one of the region's triangles
     """
 
-    polygon: np.ndarray
     normal: np.ndarray
     offset: np.ndarray
+    region: np.ndarray
+    edge_start: np.ndarray
+    edges: np.ndarray
 
     @classmethod
     def of(cls, mesh) -> "Occluders":
-        tri = mesh.vertices[mesh.faces]
-        polygon = np.concatenate([tri, tri[:, 2:3]], axis=1)
-        _merge_quads(mesh, polygon)
+        f = mesh.faces
+        m = len(f)
+        tri = mesh.vertices[f]
         normal = mesh.face_normals
-        return cls(polygon, normal, np.einsum("ij,ij->i", normal, tri[:, 0]))
+        offset = np.einsum("ij,ij->i", normal, tri[:, 0])
+        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        face = np.tile(np.arange(m), 3)
+        order = np.lexsort((edges[:, 1], edges[:, 0]))
+        e, fo = edges[order], face[order]
+        same = np.all(e[1:] == e[:-1], axis=1)
+        a, b = fo[:-1][same], fo[1:][same]
+        coplanar = np.einsum("ij,ij->i", normal[a], normal[b]) > 1 - 1e-9
+        coplanar &= np.abs(offset[a] - offset[b]) <= 1e-9 * max(mesh.diagonal, 1e-300)
+        region = _components(m, a[coplanar], b[coplanar])
+        # An edge bounds its region unless exactly two of the region's triangles share it.
+        rows, counts = np.unique(np.column_stack([region[face], edges]), axis=0, return_counts=True)
+        bound = rows[counts != 2]                               # sorted by region
+        edge_start = np.searchsorted(bound[:, 0], np.arange(int(region.max(initial=-1)) + 2))
+        ends = mesh.vertices[bound[:, 1:]]
+        return cls(normal, offset, region, edge_start, ends)
 
 
-def _merge_quads(mesh, polygon):
-    """Pair edge-adjacent coplanar triangles whose union is a convex quad; write the quad into `polygon`."""
-    f = mesh.faces
-    m = len(f)
-    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    face = np.tile(np.arange(m), 3)
-    key = np.sort(edges, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    k = key[order]
-    same = np.all(k[1:] == k[:-1], axis=1)
-    first, second = face[order[:-1][same]], face[order[1:][same]]
-    n = mesh.face_normals
-    tri = mesh.vertices[f]
-    coplanar = np.einsum("ij,ij->i", n[first], n[second]) > 1 - 1e-9
-    coplanar &= np.abs(np.einsum("ij,ij->i", n[first], tri[second, 0] - tri[first, 0])) <= 1e-9 * max(mesh.diagonal,
-                                                                                                      1e-300)
-    taken = np.zeros(m, dtype=bool)
-    for a, b in zip(first[coplanar].tolist(), second[coplanar].tolist()):
-        if taken[a] or taken[b]:
-            continue
-        quad = _quad(f[a], f[b], mesh.vertices, n[a])
-        if quad is not None:
-            polygon[a] = polygon[b] = quad
-            taken[a] = taken[b] = True
-
-
-def _quad(fa, fb, vertices, normal):
-    """The convex quad (4, 3) of two triangles sharing an edge, in fa's winding, or None."""
-    shared = [v for v in fa if v in fb]
-    if len(shared) != 2:
-        return None
-    other_b = [v for v in fb if v not in fa][0]
-    ring = list(fa)
-    for i in range(3):
-        if ring[i] in shared and ring[(i + 1) % 3] in shared:
-            ring.insert(i + 1, other_b)           # b's vertex between the shared edge's ends
+def _components(n, a, b):
+    """(n,) int64 component labels 0.. of the graph on n nodes with edges a-b (label propagation)."""
+    label = np.arange(n)
+    while True:
+        low = np.minimum(label[a], label[b])
+        changed = False
+        for side in (a, b):
+            before = label.copy()
+            np.minimum.at(label, side, low)
+            changed |= bool((label != before).any())
+        label = label[label]                         # jump to the root's label
+        if not changed:
             break
-    pts = vertices[ring]
-    nxt = np.roll(pts, -1, axis=0)
-    turn = np.einsum("ij,j->i", np.cross(nxt - pts, np.roll(pts, -2, axis=0) - nxt), normal)
-    return pts if (turn > 0).all() else None
+    return np.unique(label, return_inverse=True)[1].reshape(-1)
 
 
-def inside_margin(x, polygon, normal):
-    """(n,) the least in-plane distance from x (n, 3) to the edge lines of convex polygons (n, 4, 3) whose
-    winding is counter-clockwise about `normal` (n, 3); positive inside. Zero-length edges are skipped."""
+def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
+    """(n,) the distance from points x (n, 3), each on its triangle `face` (n,), to the nearest boundary edge
+    of that triangle's region (inf for a region without one: a closed plane)."""
+    region = occluders.region[face]
+    lo, hi = occluders.edge_start[region], occluders.edge_start[region + 1]
+    count = hi - lo
     out = np.full(len(x), np.inf)
-    for i in range(4):
-        e0, e1 = polygon[:, i], polygon[:, (i + 1) % 4]
-        edge = e1 - e0
-        length = np.linalg.norm(edge, axis=1)
-        ok = length > 0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = np.einsum("ij,ij->i", x - e0, np.cross(normal, edge)) / length
-        out = np.where(ok, np.minimum(out, d), out)
+    i = 0
+    while i < len(x):
+        j = i + max(1, int(np.searchsorted(np.cumsum(count[i:]), chunk)))
+        c = count[i:j]
+        if c.sum():
+            owner = np.repeat(np.arange(i, j), c)
+            edge = np.repeat(lo[i:j], c) + np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+            e0, e1 = occluders.edges[edge, 0], occluders.edges[edge, 1]
+            d = e1 - e0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.clip(np.nan_to_num(np.einsum("ij,ij->i", x[owner] - e0, d) / np.einsum("ij,ij->i", d, d)),
+                            0.0, 1.0)
+            dist = np.linalg.norm(x[owner] - (e0 + t[:, None] * d), axis=1)
+            np.minimum.at(out, owner, dist)
+        i = j
     return out
 
 
@@ -146,6 +153,6 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     shaft = (1 - lam) * r1 + lam * r2
     crossing = origin[idx] + dist[:, None] * unit
     with np.errstate(divide="ignore", invalid="ignore"):
-        fits = inside_margin(crossing, occluders.polygon[face], n) >= shaft / cos_t
+        fits = region_margin(occluders, crossing, face) >= shaft / cos_t
     out[idx] = apart & (cos_t > 0) & fits
     return out

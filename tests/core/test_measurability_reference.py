@@ -116,3 +116,44 @@ def test_blocks_proven_hidden_behind_a_wall_leave_the_matrix_unchanged(backend):
     side_sample = np.sign(samples.points[probed.indices, 0])
     across = side_view * side_sample < 0
     assert not across.any()
+
+
+def wall_of_small_quads():
+    """Two 6 x 4 x 3 m rooms (normals facing in) either side of a 0.2 m wall whose two faces are each a 6 x 6
+    12 x 12 grid of 0.33 x 0.25 m quads, edge-connected, with the middle four quads at the bottom missing on both faces
+    (a doorway, lined by its jambs and lintel): no single quad of the wall is as large as a patch's shaft."""
+    grid = 12
+    ys, zs = np.linspace(-2, 2, grid + 1), np.linspace(0, 3, grid + 1)
+    door = {(5, 0), (6, 0), (5, 1), (6, 1)}
+    parts = []
+    for lo, hi, side in (((-6, -2, 0), (-0.1, 2, 3), -0.1), ((0.1, -2, 0), (6, 2, 3), 0.1)):
+        v, f = box(lo, hi, inward=True)
+        parts.append((v, f[~np.isclose(v[f].mean(axis=1)[:, 0], side)]))     # the wall's face comes below
+    for x, facing in ((-0.1, -1.0), (0.1, 1.0)):
+        v = np.array([[x, y, z] for y in ys for z in zs])
+        f = []
+        for i in range(grid):
+            for j in range(grid):
+                if (i, j) in door:
+                    continue
+                a, b, c, d = i * (grid + 1) + j, (i + 1) * (grid + 1) + j, (i + 1) * (grid + 1) + j + 1, \
+                    i * (grid + 1) + j + 1
+                f += [(a, b, c), (a, c, d)] if facing < 0 else [(a, c, b), (a, d, c)]
+        parts.append((v, np.array(f)))
+    return TargetMesh.from_arrays(*merge(*parts), name="wall of small quads")
+
+
+def test_a_wall_of_many_coplanar_triangles_is_one_occluder():
+    mesh = wall_of_small_quads()
+    sensor = preset("phase-shift-tls")
+    samples = sample_surface(mesh, 1500, seed=0)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 30, seed=0, caster=caster)
+    plain = compute(samples, cands, sensor, caster, mesh.epsilon)
+    probed = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    np.testing.assert_array_equal(probed.indices, plain.indices)
+    np.testing.assert_array_equal(probed.indptr, plain.indptr)
+    # The shafts are wider than any one quad of the wall (patches of 32 samples here are about 1 m across),
+    # so only the wall's face as one region proves blocks hidden.
+    assert np.median(measurability.build_patches(samples.points, samples.normals, samples.weights).radius) > 0.5
+    assert probed.stats["blocks_hidden"] > 200           # 409 of 1,800 probes (none with one quad an occluder)
