@@ -16,6 +16,10 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
    range, field of view, incidence (and, for triangulation, from the camera),
    density. `pair_constraints` is the one implementation of the contract's
    cheap tests.
+1c. With method="hierarchical" (and the mesh): each (emitter, patch) block gets
+   an empty-shaft proof of the far part of its segments, and each pair's near
+   part is checked against its sample's local clearance
+   (core/visibility_proofs.py); a segment proven free costs no ray.
 3. Visibility rays for the survivors only (laser first, one ray per distinct
    (position, sample) of a chunk: the rolls of a position share it; the
    triangulation camera only for pairs the laser sees).
@@ -33,11 +37,13 @@ import numpy as np
 
 from .candidates import Candidates
 from .errors import PlanCancelled
-from . import occlusion
+from . import occlusion, visibility_proofs
+from .distance_field import DistanceBound
 from .raycast import segments_free
 from .sampling import SurfaceSamples
 from .sensors import Sensor
 from .sparse import SparseBoolMatrix
+from .triangle_tree import TriangleTree
 
 
 # Occlusion probes (core/occlusion.py): after PROBE_TRIAL of them, they go on only while at least one in
@@ -198,10 +204,62 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
     return keep
 
 
+# Hierarchical proofs (core/visibility_proofs.py): patches of about this many samples, the clearance searched
+# around each sample out to this many median patch radii (bunny 2,000 x 2,000: 0.78 rays per pair at 4 against
+# 1.17 at 2), and the distance field's voxel in median patch radii.
+PROOF_PATCH_SIZE = 8
+PROOF_REACH = 4.0
+PROOF_VOXEL = 0.25
+
+
+def _proven_stops(field, patches, emitter, patch):
+    """(k,) how far from each emitter (k, 3) towards its patch (k,) the shaft is proven empty (0: not at all)."""
+    return field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
+
+
+def _near_free(clearance, points, rows, emitter, stop):
+    """(k,) bool: pairs whose block's far part is proven (stop > 0) and whose near part the samples' local
+    clearance proves free."""
+    w = emitter - points
+    d = np.linalg.norm(w, axis=1)
+    ok = stop > 0
+    out = np.zeros(len(points), dtype=bool)
+    if ok.any():
+        out[ok] = clearance.near_free(rows[ok], w[ok] / d[ok, None], d[ok] - stop[ok])
+    return out
+
+
+def _rays_free(caster, eps, stats, emitter, points, proven):
+    """(k,) bool: segments from `emitter` (k, 3) to `points` (k, 3) free; rays only where not `proven`."""
+    if proven is None:
+        stats["rays_cast"] += len(points)
+        return segments_free(caster, emitter, points, eps)
+    free = proven.copy()
+    todo = ~proven
+    free[todo] = segments_free(caster, emitter[todo], points[todo], eps)
+    stats["rays_cast"] += int(todo.sum())
+    stats["segments_proven"] += int(proven.sum())
+    return free
+
+
+def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven):
+    """(k,) bool: the laser's segments of pairs (view, row) free; views at one position (the rolls of a
+    normal-offset position) share their segments, so each distinct (position, sample) costs one ray."""
+    todo = np.ones(len(view), dtype=bool) if proven is None else ~proven
+    free = np.ones(len(view), dtype=bool)
+    key, pick, back = np.unique(position_id[view[todo]] * s + row[todo], return_index=True, return_inverse=True)
+    idx = np.flatnonzero(todo)[pick]
+    free[todo] = segments_free(caster, o[view[idx]], p[row[idx]], eps)[back.reshape(-1)]
+    stats["rays_cast"] += len(key)
+    if proven is not None:
+        stats["segments_proven"] += int(proven.sum())
+    return free
+
+
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
-            mesh=None) -> SparseBoolMatrix:
+            mesh=None, method: str = "culling") -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -218,12 +276,19 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         pairs found so far; it raises to stop a matrix that grows past the memory (core/budget.py)
     mesh : TargetMesh whose triangles `caster` casts against, or None; with it, (position, patch) blocks
         behind one planar occluder are proven hidden by one probe ray each (core/occlusion.py)
+    method : "culling", or "hierarchical" (needs `mesh`): (emitter, patch) blocks are also proven visible
+        without rays where their shaft is empty (core/visibility_proofs.py)
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
     o, a, u = candidates.position, candidates.direction, candidates.up
     s, v = len(p), len(o)
-    patches = build_patches(p, n, samples.weights)
+    if method not in ("culling", "hierarchical"):
+        raise ValueError(f"unknown measurability method {method!r} (culling, hierarchical)")
+    if method == "hierarchical" and mesh is None:
+        raise ValueError("the hierarchical method needs the mesh the caster casts against")
+    proofs = method == "hierarchical"
+    patches = build_patches(p, n, samples.weights, target_size=PROOF_PATCH_SIZE if proofs else 32)
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
@@ -239,6 +304,16 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     rows_out, cols_out = [], []
     found = 0
     two_emitters = sensor.type == "triangulation"
+    if proofs:
+        t = time.perf_counter()
+        tree = TriangleTree.of(mesh.vertices, mesh.faces)
+        rho = float(np.median(patches.radius))
+        field = DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
+        reach = PROOF_REACH * rho
+        clearance = visibility_proofs.LocalClearance.of(tree, p, n, samples.faces, sensor.max_incidence, reach)
+        # Per (position, patch): the laser's far part, -1 not tried yet, else the stop distance (0 = unproven).
+        laser_stop = np.full((len(positions), P), -1.0, dtype=np.float32)
+        stats.update(segments_proven=0, blocks_tried=0, seconds_proofs=time.perf_counter() - t)
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
             raise PlanCancelled("measurability cancelled")
@@ -267,6 +342,18 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             stats["pairs_hidden"] += int(patches.size[pi[behind]].sum())
             vi, pi = vi[~behind], pi[~behind]
             stats["seconds_occlusion"] += time.perf_counter() - t
+        if proofs and len(vi):
+            t = time.perf_counter()
+            pos = position_id[vi]
+            fresh = laser_stop[pos, pi] < 0
+            if fresh.any():
+                key = np.unique(pos[fresh] * P + pi[fresh])
+                laser_stop[key // P, key % P] = _proven_stops(field, patches, positions[key // P], key % P)
+                stats["blocks_tried"] += len(key)
+            block_laser = laser_stop[pos, pi].astype(np.float64)
+            block_camera = _proven_stops(field, patches, camera_positions(sensor, o[vi], a[vi], u[vi]), pi) \
+                if two_emitters else None
+            stats["seconds_proofs"] += time.perf_counter() - t
         sizes = patches.size[pi]
         stats["pairs_after_culling"] += int(sizes.sum())
         ends = np.cumsum(sizes)
@@ -282,17 +369,19 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             row = patches.order[np.repeat(patches.start[pi[first:last]], sz) + offsets]
             ok = pair_constraints(sensor, p[row], n[row], o[view], a[view], u[view], margin)
             view, row = view[ok], row[ok]
+            proven = None
+            if proofs:
+                pair_block = np.repeat(np.arange(first, last), sz)[ok]
+                proven = _near_free(clearance, p[row], row, o[view], block_laser[pair_block])
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
-            # Views at one position (the rolls of a normal-offset position) share their laser's segments.
-            seg, first, back = np.unique(position_id[view] * s + row, return_index=True, return_inverse=True)
-            free = segments_free(caster, o[view[first]], p[row[first]], eps)[back.reshape(-1)]
-            stats["rays_cast"] += len(seg)
+            free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven)
             if two_emitters:
                 view, row = view[free], row[free]
-                free = segments_free(caster, camera_positions(sensor, o[view], a[view], u[view]), p[row], eps)
-                stats["rays_cast"] += len(row)
+                cam = camera_positions(sensor, o[view], a[view], u[view])
+                proven = _near_free(clearance, p[row], row, cam, block_camera[pair_block[free]]) if proofs else None
+                free = _rays_free(caster, eps, stats, cam, p[row], proven)
             rows_out.append(row[free].astype(np.int32))
             cols_out.append(view[free].astype(np.int32))
             stats["seconds_visibility"] += time.perf_counter() - t

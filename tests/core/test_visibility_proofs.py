@@ -1,0 +1,150 @@
+"""Visible proofs (core/visibility_proofs.py, core/distance_field.py, core/triangle_tree.py): each piece against
+a brute-force computation, and the hierarchical matrix against the independent reference (tests/reference.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from core import measurability
+from core.candidates import generate
+from core.distance_field import DistanceBound
+from core.geometry import nearest_triangle_distance
+from core.mesh import TargetMesh
+from core.raycast import NumpyRayCaster
+from core.sampling import sample_surface
+from core.sensors import preset
+from core.triangle_tree import TriangleTree
+from core.visibility_proofs import AZIMUTH_BINS, LocalClearance, max_sin_elevation
+from helpers import box, merge, quad
+from reference import moller_trumbore_first_hit, reference_matrix
+from test_measurability_reference import two_blocks
+
+
+def test_max_elevation_of_a_triangle_is_the_largest_over_its_points():
+    rng = np.random.default_rng(3)
+    k = 400
+    s = rng.normal(size=(k, 3))
+    n = rng.normal(size=(k, 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    tri = s[:, None, :] + rng.normal(scale=0.7, size=(k, 3, 3))
+    exact = max_sin_elevation(s, n, tri)
+    assert (exact == 1.0).sum() > 5                          # some triangles lie straight above their point
+    # Brute force: a barycentric grid over each triangle, finer where the elevation peaks sharply.
+    for steps in (61, 801):
+        brute = np.array([_grid_max_elevation(s[i], n[i], tri[i], steps) for i in range(k)])
+        assert (brute <= exact + 1e-12).all()                   # never below a point's elevation
+        close = np.abs(exact - brute) < 0.01                     # and attained (within the grid's spacing)
+        s, n, tri, exact = s[~close], n[~close], tri[~close], exact[~close]
+        k = len(s)
+    assert k == 0
+
+
+def _grid_max_elevation(s, n, tri, steps):
+    g = np.linspace(0, 1, steps)
+    u, v = np.meshgrid(g, g)
+    keep = u + v <= 1
+    pts = tri[0] + u[keep][:, None] * (tri[1] - tri[0]) + v[keep][:, None] * (tri[2] - tri[0])
+    w = pts - s
+    return float((w @ n / np.linalg.norm(w, axis=1)).max())
+
+
+def test_distance_bound_never_exceeds_the_true_distance_and_stops_cones_at_the_surface():
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    field = DistanceBound.of(mesh.vertices, mesh.faces, 0.004)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(mesh.vertices.min(axis=0) - 0.05, mesh.vertices.max(axis=0) + 0.05, size=(3000, 3))
+    true = nearest_triangle_distance(x, mesh.vertices[mesh.faces])
+    bound = field.bound(x)
+    assert (bound <= true + 1e-12).all()
+    assert (bound > 0.5 * true - 3 * field.voxel).mean() > 0.95          # and not uselessly low
+    # Cones from above at surface points of the top of the tall box: nothing proven empty reaches the surface.
+    target = np.column_stack([rng.uniform(-0.025, 0.015, 200), rng.uniform(-0.025, 0.025, 200), np.full(200, 0.06)])
+    apex = target + np.array([0.0, 0.0, 0.3]) + rng.normal(scale=0.05, size=(200, 3))
+    free = field.cone_free(apex, target, np.full(200, 0.002))
+    length = np.linalg.norm(target - apex, axis=1)
+    assert (free < length).all() and (free > 0.5 * length).all()
+
+
+def corner():
+    """A 2 x 2 m floor with a 1 m wall along its x = 1 edge, facing back over the floor."""
+    return TargetMesh.from_arrays(*merge(quad((0, 0, 0), (0, 0, 1), 2.0), quad((1, 0, 0.5), (-1, 0, 0), 2.0)))
+
+
+def test_local_clearance_is_the_distance_to_the_wall_in_its_azimuths_only():
+    mesh = corner()
+    tree = TriangleTree.of(mesh.vertices, mesh.faces)
+    points = np.array([[0.6, 0.0, 0.0], [-0.5, 0.3, 0.0]])
+    normals = np.array([[0.0, 0.0, 1.0]] * 2)
+    floor = [f for f in range(len(mesh.faces)) if mesh.face_normals[f, 2] > 0.9]
+    faces = np.array([next(f for f in floor if _inside(mesh, f, p)) for p in points])
+    clearance = LocalClearance.of(tree, points, normals, faces, max_incidence=80.0, limit=1.0)
+    # Towards the wall (+x) the first sample is 0.4 m from it; away from it nothing rises within the limit.
+    towards = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    bins = np.floor((np.arctan2(np.einsum("ij,ij->i", towards, clearance.frame[:, 1]),
+                                np.einsum("ij,ij->i", towards, clearance.frame[:, 0])) + math.pi)
+                    / (2 * math.pi) * AZIMUTH_BINS).astype(int)
+    assert clearance.reach[0, bins[0]] == pytest.approx(0.4)
+    assert clearance.reach[0, bins[1]] == np.inf
+    assert np.isinf(clearance.reach[1]).all()                   # 1.5 m from the wall: beyond the limit
+    # A segment leaving the first sample away from the wall is free; one through the wall's reach is not.
+    up_away = np.array([[-0.5, 0.0, 0.5]]) / math.sqrt(0.5)
+    up_towards = np.array([[0.5, 0.0, 0.5]]) / math.sqrt(0.5)
+    assert clearance.near_free(np.array([0]), up_away, np.array([0.9]))[0]
+    assert not clearance.near_free(np.array([0]), up_towards, np.array([0.9]))[0]
+    assert clearance.near_free(np.array([0]), up_towards, np.array([0.3]))[0]
+
+
+def _inside(mesh, face, p):
+    a, b, c = mesh.vertices[mesh.faces[face]]
+    m = np.array([b - a, c - a]).T
+    uv = np.linalg.lstsq(m, p - a, rcond=None)[0]
+    return uv.min() >= 0 and uv.sum() <= 1
+
+
+@pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
+                                                 ("dslr-24mp", "view-sphere")])
+def test_hierarchical_matrix_equals_independent_evaluation(sensor_name, method):
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    sensor = preset(sensor_name)
+    if sensor.type == "camera":
+        sensor = sensor.with_overrides(range=(0.1, 0.5), min_density=2000.0)
+    samples = sample_surface(mesh, 300, seed=2)
+    cands = generate(method, mesh, sensor, 60, seed=2)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical",
+                              block_entries=97, chunk_pairs=301)
+    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
+                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    assert expected.sum() > 300
+    assert (m.to_dense() != expected).sum() == 0
+    culled = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    # Segments proven free took no ray: the same matrix for fewer rays.
+    assert m.stats["segments_proven"] > 0.3 * expected.sum()
+    assert m.stats["rays_cast"] < culled.stats["rays_cast"]
+
+
+def test_hierarchical_matrix_in_a_room_equals_independent_evaluation():
+    v, f = box((-2, -3, 0), (2, 3, 2.5), inward=True)
+    v2, f2 = box((0.5, 0.5, 0), (1.2, 1.4, 0.8))
+    mesh = TargetMesh.from_arrays(*merge((v, f), (v2, f2)))
+    sensor = preset("phase-shift-tls").with_overrides(vertical_fov=(10.0, 40.0), max_incidence=75.0)
+    samples = sample_surface(mesh, 400, seed=4)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 12, seed=4, caster=caster)
+    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical")
+    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
+                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    assert expected.sum() > 400
+    assert (m.to_dense() != expected).sum() == 0
+    assert m.stats["segments_proven"] > 0.3 * expected.sum()
+
+
+def test_unknown_method_is_refused():
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    samples = sample_surface(mesh, 20, seed=0)
+    sensor = preset("desktop-triangulation")
+    cands = generate("view-sphere", mesh, sensor, 4, seed=0)
+    with pytest.raises(ValueError, match="unknown measurability method 'fast'"):
+        measurability.compute(samples, cands, sensor, NumpyRayCaster(mesh.vertices, mesh.faces), mesh.epsilon,
+                              method="fast")
