@@ -13,7 +13,10 @@ Modules, in pipeline order:
 - `sparse`         the sparse boolean matrix (by column) and the run gather
 - `feasible`       where a levelled tripod may stand: the feasible view octree (heights, clearance, volumes)
 - `measurability`  the measurability matrix with patch culling and occlusion probes
-- `occlusion`      (position, patch) blocks proven hidden behind one planar occluder
+- `occlusion`      (position, patch) blocks proven hidden behind one planar region
+- `visibility_proofs`  (emitter, patch) segments proven free: empty far shafts, each sample's local clearance
+- `distance_field` a lower bound of the distance to the mesh on a voxel grid; cones sphere-traced on it
+- `triangle_tree`  an implicit bounding-sphere tree of the triangles, traversed for many queries at once
 - `simulate`       scans simulated on a fine model along the sensor's own pattern; PLY point clouds
 - `verify`         verified coverage of a plan on a fine model, its progression and uncovered regions
 - `registration`   cross-correlation sigma and the registration graph
