@@ -25,6 +25,8 @@ from ..core.pipeline import VIEW_COSTS, PlanSettings, plan_scan
 from ..core.plan import save_document
 from ..core.rough import RoughModel, parse_faces
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, preset
+from ..core.stations import write_stations
+from ..core.tour import ORDERS
 from . import planning, render, target
 from .defaults import BACKEND, PLAN, SENSOR_TYPE
 from .planning import summary_line
@@ -42,6 +44,14 @@ class _AppendTuple(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None):
         setattr(namespace, self.dest, tuple(getattr(namespace, self.dest, None) or ()) + (values,))
+
+
+class _Order(argparse.Action):
+    """--order: given as `tour`, the tour is required (a plan whose views do not register is refused)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        namespace.tour_required = values == "tour"
 
 
 def build_parser():
@@ -108,11 +118,24 @@ def build_parser():
     p.add_argument("--cost-per-metre", type=float, default=PLAN["cost_per_metre"],
                    help="for --view-cost distance (default %(default)s)")
     p.add_argument("--costs", metavar="FILE", help="one cost per candidate (.npy, or text) for --view-cost given")
+    p.add_argument("--order", choices=ORDERS, default=PLAN["order"], action=_Order,
+                   help="the views' order: tour (default), a short route from --start on which every view after "
+                        "the first registers with an earlier one (walking through the rooms for a tls inside "
+                        "them, else straight lines); coverage, as the solver chose them. Without --order a plan "
+                        "whose views do not register keeps the coverage order and says why; --order tour "
+                        "refuses it")
+    p.set_defaults(tour_required=PLAN["tour_required"])
+    p.add_argument("--start", type=float, nargs=3, metavar=("X", "Y", "Z"), default=PLAN["start"],
+                   help="where the tour starts (default: --home, else above the target; for a walk the "
+                        "coverage order's first view)")
     p.add_argument("--backend", choices=("auto", "bvh", "embree"), default=BACKEND,
                    help="ray casting: Blender's BVH tree or Embree (auto: Embree when installed)")
     p.add_argument("--out", metavar="PLAN.json", help="view-plan JSON to write")
     p.add_argument("--blend", metavar="FILE.blend", help="save the scene with the plan")
     p.add_argument("--render", metavar="FILE.png", help="render a picture of the plan")
+    p.add_argument("--stations", metavar="FILE.csv",
+                   help="write the stations: id, name, x, y, z, heading, pitch, roll (degrees), the view each "
+                        "registers to and the coverage it adds")
     p.add_argument("--dump-matrix", metavar="FILE.npz", help="write the measurability matrix and its inputs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_parser("presets", help="list the sensor presets and their parameters")
@@ -418,7 +441,8 @@ def summary(result):
         f"matrix      {d['candidates']['count']} candidates x {cov['points']} samples, "
         f"{stats['pairs_measurable']} measurable pairs, {stats['rays_cast']} rays ({result.backend})",
         "time        " + ", ".join(f"{k} {t[k]:.2f} s" for k in ("sampling", "candidates", "measurability",
-                                                                   "connecting", "covering", "total") if k in t),
+                                                                   "connecting", "covering", "tour", "total")
+                                       if k in t),
     ]
     joined = d.get("diagnostics", {}).get("connecting")
     if joined and joined["added"]:
@@ -443,6 +467,9 @@ def summary(result):
         lines.insert(1, "mesh        " + ", ".join(found))
     if not d["solver"]["target_met"]:
         lines.append(f"target coverage not met: {d['solver']['message']}")
+    tour = planning.tour_line(d)
+    if tour:
+        lines.insert(next(i for i, line in enumerate(lines) if line.startswith("matrix")), f"tour        {tour}")
     hint = planning.coverage_hint(d)
     if hint:
         lines.append(f"hint: {hint}")
@@ -471,7 +498,8 @@ def settings_from_args(args):
                         target_coverage=args.target_coverage, seed=args.seed, time_limit=args.time_limit,
                         view_cost=args.view_cost, home=args.home, cost_per_metre=args.cost_per_metre,
                         costs=read_costs(args.costs) if args.costs else None, tripod_heights=heights,
-                        clearance=args.clearance, keep_out=keep_out, scan_area=scan_area).validated()
+                        clearance=args.clearance, keep_out=keep_out, scan_area=scan_area,
+                        order=args.order, start=args.start, tour_required=args.tour_required).validated()
 
 
 def rough_from_args(args):
@@ -487,7 +515,7 @@ def cmd_plan(args):
         raise PlanInputError(f"--scale must be a positive number, got {args.scale:g}")
     outputs = Outputs()
     for path, option in ((args.out, "--out"), (args.blend, "--blend"), (args.render, "--render"),
-                         (args.dump_matrix, "--dump-matrix")):
+                         (args.stations, "--stations"), (args.dump_matrix, "--dump-matrix")):
         outputs.add(path, option)
     if args.mesh is not None:
         target.check_mesh_file(args.mesh, args.object)
@@ -500,6 +528,8 @@ def cmd_plan(args):
     try:
         if args.out:
             outputs.stage("--out", lambda path: save_document(doc, path))
+        if args.stations:
+            outputs.stage("--stations", lambda path: write_stations(doc, path))
         if args.dump_matrix:
             outputs.stage("--dump-matrix", lambda path: dump_matrix(path, result))
         if args.render:

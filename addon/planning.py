@@ -63,6 +63,7 @@ def record(doc, bpy_scene):
     settings.connecting_added = int(doc["candidates"].get("connecting", 0))
     settings.seconds = doc["timing"].get("total", 0.0)
     settings.summary = summary_line(doc)
+    settings.tour_summary = tour_line(doc)
     settings.verified = False             # a verification was of the plan before
 
 
@@ -75,6 +76,20 @@ def coverage_hint(doc):
     lo, hi = doc["sensor"]["range"]
     return (f"only {100 * cov:.1f}% of the area is measurable: the target is {size:.3g} m across and the sensor "
             f"works at {lo:g}-{hi:g} m; check the scale (the file's units) or the sensor")
+
+
+def tour_line(doc):
+    """'walking 56.7 m from (x, y, z), against 142.4 m in coverage order' for a toured plan; why the views are
+    in coverage order when a tour could not be made; '' otherwise."""
+    tour = doc.get("tour")
+    if tour is None:
+        note = doc.get("diagnostics", {}).get("tour")
+        return f"not made, the views are in coverage order: {note}" if note else ""
+    start = ", ".join(f"{c:.3g}" for c in tour["start"])
+    line = f"{tour['metric']} {tour['length']:.4g} m from ({start})"
+    if "coverage_order_length" in tour:
+        line += f", against {tour['coverage_order_length']:.4g} m in coverage order"
+    return line
 
 
 def summary_line(doc):

@@ -6,8 +6,8 @@ import os
 import sys
 
 import bpy
-from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
-                       PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, PointerProperty, StringProperty)
 
 from ..core.candidates import DEFAULT_METHOD, METHODS
 from ..core.covering import SOLVERS
@@ -16,6 +16,7 @@ from ..core.pipeline import PlanSettings
 from ..core.rough import RoughModel
 from ..core.sensors import DEFAULT_PRESET, PRESETS, SENSOR_TYPES, Sensor
 from ..core.simulate import DEFAULT_MAX_RAYS
+from ..core.tour import ORDERS
 from . import target
 from .defaults import BACKEND, PLAN, PRESET, SENSOR, SENSOR_TYPE, TLS_SENSOR
 
@@ -42,6 +43,10 @@ METHOD_ITEMS = [("DEFAULT", "Sensor default", "Normal offset, or a tripod grid f
     (m, m.replace("-", " ").title(), m) for m in METHODS]
 COST_ITEMS = [("unit", "Unit", "Every view costs 1"),
               ("distance", "Distance", "1 + cost per metre x distance to the home position")]
+ORDER_ITEMS = [("tour", "Tour", "A short route from the start on which every view after the first registers with an "
+                                "earlier one (walking through the rooms for a scanner inside them)"),
+               ("coverage", "Coverage", "The views in the order the solver chose them")]
+assert [i[0] for i in ORDER_ITEMS] == list(ORDERS)
 
 
 def _apply_preset(self, context):
@@ -74,7 +79,8 @@ def _select_active_view(self, context):
 
 def _visibility_changed(self, context):
     from . import scene as scene_mod
-    scene_mod.set_visibility(show_frustums=self.show_frustums, show_graph=self.show_graph)
+    scene_mod.set_visibility(show_frustums=self.show_frustums, show_graph=self.show_graph,
+                             show_path=self.show_path)
 
 
 def _is_mesh(self, ob):
@@ -168,6 +174,13 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
                             description="Cost of a view (Scott's movement cost)")
     cost_per_metre: FloatProperty(name="Cost per Metre", default=PLAN["cost_per_metre"], min=0.0,
                                   description="Distance cost per metre from the home position")
+    order: EnumProperty(name="Order", items=ORDER_ITEMS, default=PLAN["order"],
+                        description="The order of the planned views")
+    use_start: BoolProperty(name="Tour Start", default=PLAN["start"] is not None,
+                            description="Start the tour at the point below (else above the target; for a walk "
+                                        "at the first view the solver chose)")
+    start: FloatVectorProperty(name="Start", size=3, default=PLAN["start"] or (0.0, 0.0, 0.0), subtype="TRANSLATION",
+                               unit="LENGTH", description="Where the tour starts (world coordinates)")
     backend: EnumProperty(name="Ray Casting", items=BACKEND_ITEMS, default="DEFAULT",
                           description="Ray-casting backend")
     rough_faces: IntProperty(name="Rough Faces", default=0, min=0,
@@ -191,6 +204,8 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     views: CollectionProperty(type=ScanPlannerView)
     active_view: IntProperty(name="Active View", default=-1, update=_select_active_view)
     summary: StringProperty(name="Summary", description="Views and optimality of the last plan")
+    tour_summary: StringProperty(name="Tour", description="The last plan's tour: its length against the coverage "
+                                 "order's, or why it was not made")
     area_coverable: FloatProperty(name="Coverable", subtype="FACTOR")
     area_covered: FloatProperty(name="Covered", subtype="FACTOR")
     connected: BoolProperty(name="Registration Connected")
@@ -211,6 +226,10 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
     show_graph: BoolProperty(name="Registration Graph", default=True, update=_visibility_changed,
                              description="Show the registration graph and its sigma labels")
     show_labels: BoolProperty(name="Sigma Labels", default=True, description="Label graph edges with sigma")
+    show_path: BoolProperty(name="Path", default=True, update=_visibility_changed,
+                            description="Show the tour's path (the \"Scan Path\" curve)")
+    show_numbers: BoolProperty(name="View Numbers", default=True,
+                               description="Label each scanner with its view number in the viewport")
 
     def load_sensor(self, sensor: Sensor):
         """Fill the sensor fields from a core Sensor (used by presets)."""
@@ -259,7 +278,8 @@ class ScanPlannerSettings(bpy.types.PropertyGroup):
                             view_cost=self.view_cost, cost_per_metre=self.cost_per_metre,
                             tripod_heights=(self.tripod_height_min, self.tripod_height_max),
                             clearance=None if self.clearance_auto else self.clearance, keep_out=keep_out,
-                            scan_area=scan_area).validated()
+                            scan_area=scan_area, order=self.order,
+                            start=tuple(self.start) if self.use_start else None).validated()
 
     def to_rough(self) -> RoughModel:
         """The rough copy to plan on (Rough Faces, Rough Noise, seeded by Seed), checked."""
@@ -319,8 +339,6 @@ def accelerator_lines():
         where = "this extension's wheels" if folder.startswith(wheels + os.sep) else folder
         lines.append((True, f"{message}: {module} {importlib.metadata.version(module)} from {where}"))
     return lines
-
-
 
 
 classes = (ScanPlannerView, ScanPlannerSettings, ScanPlannerPreferences)

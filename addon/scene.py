@@ -1,6 +1,6 @@
 """The plan in the scene (DESIGN.md, "In Blender"): collection "Scan Plan", one
-object per view, the "Registration Graph" mesh, and the `scan_coverage` colour
-attribute on the target.
+object per view, the "Registration Graph" mesh, the "Scan Path" curve of a
+toured plan, and the `scan_coverage` colour attribute on the target.
 
 Planning again replaces the contents of "Scan Plan" and nothing else. `build_plan` checks the whole
 document (core.plan.validate_document) before it changes anything, so a refused plan leaves the scene as it
@@ -19,6 +19,7 @@ from ..core.plan import dumps, validate_document, view_name
 
 COLLECTION = "Scan Plan"
 GRAPH = "Registration Graph"
+PATH = "Scan Path"              # the tour's path: a poly spline through tour.path
 COVERAGE_ATTRIBUTE = "scan_coverage"
 VERIFIED_ATTRIBUTE = "scan_verified"
 SCAN_POINTS = "Scan Points"     # the collection inside "Scan Plan" of the imported simulated scans
@@ -56,6 +57,8 @@ def _remove_object(ob):
             bpy.data.cameras.remove(data)
         elif isinstance(data, bpy.types.Mesh):
             bpy.data.meshes.remove(data)
+        elif isinstance(data, bpy.types.Curve):
+            bpy.data.curves.remove(data)
 
 
 def plan_collection(scene):
@@ -165,6 +168,8 @@ def build_plan(doc, targets, sample_points=None, sample_status=None, scene=None)
         views.append(ob)
     graph = _build_graph(doc, edges, diag)
     coll.objects.link(graph)
+    if "tour" in doc:
+        coll.objects.link(_build_path(doc["tour"], diag))
     if sample_points is not None and sample_status is not None:
         for ob in targets:
             paint_coverage(ob, sample_points, sample_status)
@@ -198,13 +203,14 @@ def select_view(context, name):
     return ob
 
 
-def set_visibility(show_frustums=True, show_graph=True):
-    """Show or hide the scanners and the registration graph in the viewport."""
+def set_visibility(show_frustums=True, show_graph=True, show_path=True):
+    """Show or hide the scanners, the registration graph and the tour's path in the viewport."""
     for ob in plan_views():
         ob.hide_viewport = not show_frustums
-    graph = bpy.data.objects.get(GRAPH)
-    if graph is not None and graph.get(OWNED):
-        graph.hide_viewport = not show_graph
+    for name, show in ((GRAPH, show_graph), (PATH, show_path)):
+        ob = bpy.data.objects.get(name)
+        if ob is not None and ob.get(OWNED):
+            ob.hide_viewport = not show
 
 
 def _graph_edges(doc):
@@ -237,6 +243,23 @@ def _build_graph(doc, edges, diag):
     mod = ob.modifiers.new("Graph Tubes", "NODES")
     mod.node_group = _tube_nodes()
     mod[mod.node_group.interface.items_tree["Radius"].identifier] = 0.004 * diag
+    return ob
+
+
+def _build_path(tour, diag):
+    """The "Scan Path" object: a 3D poly spline through the tour's path (world coordinates), drawn as a thin
+    tube; custom properties `tour_metric` and `tour_length` (metres)."""
+    path = np.asarray(tour["path"], dtype=np.float64).reshape(-1, 3)
+    cu = bpy.data.curves.new(PATH, "CURVE")
+    cu.dimensions = "3D"
+    cu.bevel_depth = 0.002 * diag
+    spline = cu.splines.new("POLY")
+    spline.points.add(len(path) - 1)
+    spline.points.foreach_set("co", np.column_stack([path, np.ones(len(path))]).ravel())
+    ob = bpy.data.objects.new(PATH, cu)
+    ob["tour_metric"] = str(tour["metric"])
+    ob["tour_length"] = float(tour["length"])
+    ob[OWNED] = True
     return ob
 
 

@@ -8,6 +8,7 @@ run; `should_cancel()` returning True raises PlanCancelled between steps.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -17,6 +18,8 @@ import numpy as np
 from . import budget as budget_mod
 from . import candidates as candidates_mod
 from . import connecting, covering, feasible, measurability, mesh_check, plan, registration, sampling, sparse
+from . import tour as tour_mod
+from . import walking
 from .covering.nbv import pair_densities
 from .errors import PlanInputError
 from .mesh import TargetMesh
@@ -25,8 +28,8 @@ from .sensors import Sensor
 VIEW_COSTS = ("unit", "distance", "given")
 
 # Share of the progress bar per stage (measurability dominates).
-_STAGES = (("sampling", 0.08), ("candidates", 0.04), ("measurability", 0.74), ("connecting", 0.06),
-           ("covering", 0.08))
+_STAGES = (("sampling", 0.08), ("candidates", 0.04), ("measurability", 0.72), ("connecting", 0.06),
+           ("covering", 0.08), ("tour", 0.02))
 
 
 @dataclass
@@ -54,6 +57,13 @@ class PlanSettings:
     clearance: float | None = None
     keep_out: tuple = ()                      # TargetMesh each
     scan_area: TargetMesh | None = None
+    # The views' order (core/tour.py): 'tour', a route from `start` (None: the home, or for a walk the
+    # coverage order's first view) on which each view after the first registers with an earlier one; or
+    # 'coverage', as covering chose them. `tour_required`: when the views cannot be toured (they do not
+    # register), refuse (PlanInputError) instead of keeping the coverage order and saying why.
+    order: str = "tour"
+    start: tuple | None = None
+    tour_required: bool = False
     sampling_method: str = field(default=sampling.METHOD, init=False)
 
     def validated(self) -> "PlanSettings":
@@ -92,6 +102,10 @@ class PlanSettings:
         self.tripod_heights = feasible.check_heights(self.tripod_heights)
         self.clearance = feasible.check_clearance(self.clearance)
         self.keep_out = feasible.check_volumes(self.keep_out, self.scan_area)
+        if self.order not in tour_mod.ORDERS:
+            raise PlanInputError(f"unknown order '{self.order}' (choose from {', '.join(tour_mod.ORDERS)})")
+        start = tour_mod.check_start(self.start)
+        self.start = None if start is None else tuple(float(c) for c in start)
         if (self.keep_out or self.scan_area is not None) and method != "tripod-grid":
             raise PlanInputError(f"keep-out volumes and a scan area place tripod-grid candidates (a tls sensor's), "
                                  f"not {method} candidates")
@@ -114,6 +128,14 @@ class PlanSettings:
         centre = 0.5 * (mesh.bbox_min + mesh.bbox_max)
         return centre + np.array([0.0, 0.0, mesh.diagonal])
 
+    def tour_start(self, mesh: TargetMesh, walk: bool) -> np.ndarray | None:
+        """The tour's start: `start`, else the home; for a walk without either None (the first view's)."""
+        if self.start is not None:
+            return np.asarray(self.start, dtype=np.float64)
+        if walk:
+            return None if self.home is None else np.asarray(self.home, dtype=np.float64)
+        return self.home_position(mesh)
+
     @property
     def method(self) -> str:
         return self.candidate_method or candidates_mod.DEFAULT_METHOD[self.sensor.type]
@@ -134,6 +156,8 @@ class PlanResult:
     timing: dict
     document: dict
     backend: str
+    tour: tour_mod.Tour | None = None
+    tour_note: str = ""               # why the views are in coverage order though a tour was asked for
 
     @property
     def status(self) -> np.ndarray:
@@ -195,6 +219,9 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
                                     tripod_heights=settings.tripod_heights, clearance=settings.clearance,
                                     keep_out=settings.keep_out, scan_area=settings.scan_area)
     timing["candidates"] = time.perf_counter() - t
+    walk = _walking_space(settings, cands)
+    if walk is not None and settings.tour_start(mesh, True) is not None:
+        walk.check_start(settings.tour_start(mesh, True))        # a start given: refused before the long stages
 
     bar.stage("measurability")
     t = time.perf_counter()
@@ -225,9 +252,24 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
         cover.message += (f"; {joined.evaluated} connecting views evaluated in {joined.rounds} rounds, "
                           f"{joined.added} kept, did not close the gap ({joined.stopped})")
     sigma = registration.sigma_matrix(matrix, cover.selected)
+    timing["covering"] = time.perf_counter() - t
+
+    bar.stage("tour")
+    t = time.perf_counter()
+    tour, tour_note = None, ""
+    if settings.order == "tour" and cover.selected:
+        try:
+            tour = _tour(settings, mesh, cands, cover, sigma, walk, bar, should_cancel)
+        except tour_mod.TourError as exc:
+            if settings.tour_required:
+                raise
+            tour_note = str(exc)
+    if tour is not None:
+        cover = _reordered(cover, tour.order, matrix, samples.weights)
+        sigma = sigma[np.ix_(tour.order, tour.order)]
+    timing["tour"] = time.perf_counter() - t
     edges = registration.registration_edges(sigma, settings.registration_threshold)
     connected = registration.is_connected(len(cover.selected), edges)
-    timing["covering"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t_all
     bar.name, bar.base, bar.share = "done", 1.0, 0.0
     bar(1.0, "")
@@ -235,7 +277,7 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     document = plan.build_document(mesh=mesh, scale=scale, sensor=sensor, settings=settings, samples=samples,
                                    candidates=cands, matrix=matrix, cover=cover, sigma=sigma, edges=edges,
                                    connected=connected, timing=timing, blender_version=blender_version,
-                                   costs=costs, home=settings.home_position(mesh))
+                                   costs=costs, home=settings.home_position(mesh), tour=tour)
     backend = getattr(caster, "name", type(caster).__name__)
     # Not part of the contract's blocks (timing holds seconds only): what the run did, for diagnosis.
     document["diagnostics"] = {"backend": backend, "measurability": dict(matrix.stats),
@@ -244,4 +286,42 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
         document["diagnostics"]["connecting"] = joined.to_json()
     if mesh.findings is not None:
         document["diagnostics"]["mesh"] = mesh.findings.to_json()
-    return PlanResult(mesh, samples, cands, matrix, cover, sigma, edges, connected, timing, document, backend)
+    if tour_note:
+        document["diagnostics"]["tour"] = tour_note
+    return PlanResult(mesh, samples, cands, matrix, cover, sigma, edges, connected, timing, document, backend,
+                      tour, tour_note)
+
+
+def _walking_space(settings: PlanSettings, cands) -> walking.WalkingSpace | None:
+    """The walkable floor when the tour is a walk: tripods inside an enclosure (tripod-grid, layout 'inside');
+    None for straight lines (objects, and tripods around one)."""
+    if settings.order != "tour" or cands.method != "tripod-grid" or cands.layout != "inside" or not cands.spaces:
+        return None
+    return walking.WalkingSpace(cands.spaces[0])
+
+
+def _tour(settings, mesh, cands, cover, sigma, walk, bar, should_cancel) -> tour_mod.Tour:
+    """The tour of the chosen views (in coverage order); TourError when there is none."""
+    positions = cands.position[np.asarray(cover.selected, dtype=np.int64)]
+    start = settings.tour_start(mesh, walk is not None)
+    if start is None:
+        start = positions[0]
+    adjacency = sigma >= settings.registration_threshold
+    return tour_mod.plan_tour(positions, adjacency, start, settings.registration_threshold, walk=walk,
+                              seed=settings.seed, progress=bar, should_cancel=should_cancel)
+
+
+def _reordered(cover, order, matrix, weights):
+    """`cover` with its views in `order` (positions in its own order): the samples and area each view measures
+    first recounted in the new order."""
+    selected = [cover.selected[i] for i in order]
+    covered = np.zeros(matrix.n_rows, dtype=bool)
+    new_points, gains = [], []
+    for j in selected:
+        rows = matrix.column(j)
+        new = rows[~covered[rows]]
+        new_points.append(int(len(new)))
+        gains.append(float(weights[new].sum()))
+        covered[rows] = True
+    return dataclasses.replace(cover, selected=selected, new_points=new_points, gains=gains,
+                               bridges=[cover.bridges[i] for i in order])

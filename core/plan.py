@@ -65,8 +65,10 @@ def _fraction(x):
 
 
 def build_document(*, mesh, scale, sensor, settings, samples, candidates, matrix, cover, sigma, edges,
-                   connected, timing, blender_version=None, created=None, costs=None, home=None) -> dict:
-    """The view-plan document of one planning run (plain JSON types only)."""
+                   connected, timing, blender_version=None, created=None, costs=None, home=None,
+                   tour=None) -> dict:
+    """The view-plan document of one planning run (plain JSON types only); with `tour` (a core.tour.Tour whose
+    order `cover` already follows) its `tour` block."""
     import numpy as np
 
     w = samples.weights
@@ -86,7 +88,7 @@ def build_document(*, mesh, scale, sensor, settings, samples, candidates, matrix
             "bridge": bool(cover.bridges[i]),
             "cost": 1.0 if costs is None else float(costs[j]),
         })
-    return {
+    doc = {
         "format": FORMAT, "version": VERSION,
         "generator": {"name": "scan_planner", "version": __version__, "blender": blender_version},
         "created": created or utc_now(), "units": "m",
@@ -116,6 +118,9 @@ def build_document(*, mesh, scale, sensor, settings, samples, candidates, matrix
                      "area_fraction_covered": _fraction(w[covered].sum() / total)},
         "timing": {k: float(v) for k, v in timing.items()},
     }
+    if tour is not None:
+        doc["tour"] = tour.to_json()
+    return doc
 
 
 def _tripod_keys(candidates, settings, sensor) -> dict:
@@ -139,7 +144,9 @@ class PlanRuleError(PlanFormatError):
     """A document of the right shape that breaks a rule JSON Schema cannot state: a view id out of order, an
     index naming a view or candidate that does not exist, an edge with a >= b or listed twice, a vector that is
     not unit length or an up parallel to its direction, a sensor whose values contradict each other, nesting
-    deeper than MAX_DEPTH, text that is not Unicode, or a number JSON has no spelling for (NaN, infinity)."""
+    deeper than MAX_DEPTH, text that is not Unicode, a number JSON has no spelling for (NaN, infinity), or a tour
+    whose path misses the start or a view, whose length is not its path's, or on which a view registers with
+    no earlier one."""
 
 
 # Limits of what is imported (the contract leaves them open; Blender needs them).
@@ -151,7 +158,9 @@ MAX_DEPTH = 64                   # arrays and objects inside each other, unknown
 MAX_FILE_BYTES = 256 * 2 ** 20   # a plan of 10,000 views and a million edges is under 60 MB
 FLOAT_MAX = sys.float_info.max
 VIEW_COST_MODES = ("unit", "distance", "given")
-TIMING_KEYS = ("total", "sampling", "candidates", "measurability", "connecting", "covering")
+TIMING_KEYS = ("total", "sampling", "candidates", "measurability", "connecting", "covering", "tour")
+TOUR_METRICS = ("euclidean", "walking")
+TOUR_TOLERANCE = 1e-6            # metres (relative to the plan's size) a tour's path may miss a view, or its length
 _PLAIN_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
@@ -561,6 +570,48 @@ def _check_edges(doc):
         pairs[a, b] = e
 
 
+def _check_tour(doc):
+    """The optional `tour` block: metric, length, start, path; the path starts at the start and passes through
+    every view in `views` order, its length is `length`, and every view after the first registers with an
+    earlier one."""
+    t = _block(doc, "tour", required=False)
+    if t is None:
+        return
+    for key in ("metric", "length", "start", "path"):
+        if key not in t:
+            raise PlanFormatError(f"view plan is missing the key 'tour.{key}'")
+    metric = _field(t, "tour", "metric", _text)
+    if metric not in TOUR_METRICS:
+        _fail("tour.metric", f"must be one of {', '.join(TOUR_METRICS)}, got {_show(metric)}")
+    length = _field(t, "tour", "length", _number, 0)
+    start = _field(t, "tour", "start", _point)
+    path = _field(t, "tour", "path", _list)
+    for i, p in enumerate(path):
+        _point(p, f"tour.path[{i}]")
+    _field(t, "tour", "coverage_order_length", _number, 0, required=False)
+    views = doc["views"]
+    if not path:
+        _fail("tour.path", "must hold at least the start", rule=True)
+    size = max(1.0, math.dist(doc["target"]["bbox_min"], doc["target"]["bbox_max"]))
+    tol = TOUR_TOLERANCE * size
+    if math.dist(path[0], start) > tol:
+        _fail("tour.path[0]", f"must be the start {_show(start)}, got {_show(path[0])}", rule=True)
+    k = 0
+    for i, view in enumerate(views):
+        while k < len(path) and math.dist(path[k], view["position"]) > tol:
+            k += 1
+        if k == len(path):
+            _fail("tour.path", f"does not pass through view {i} at {_show(view['position'])} after the views "
+                  "before it (a tour's path goes through every view in views order)", rule=True)
+        if i and not view["registers_with"]:
+            _fail(f"views[{i}].registers_with", "is empty: on a tour every view after the first registers with "
+                  "an earlier one", rule=True)
+        k += 1
+    measured = sum(math.dist(a, b) for a, b in zip(path, path[1:]))
+    if abs(measured - length) > tol + 1e-9 * measured:
+        _fail("tour.length", f"{_show(length)} is not the length of the path ({measured:.9g} m)", rule=True)
+
+
 def validate_document(doc) -> dict:
     """Check a parsed view-plan document completely; returns it or raises PlanFormatError naming the key path
     and the value (PlanRuleError for a rule the JSON Schema cannot state).
@@ -574,6 +625,7 @@ def validate_document(doc) -> dict:
     _check_blocks(doc)
     _check_views(doc)
     _check_edges(doc)
+    _check_tour(doc)
     return doc
 
 

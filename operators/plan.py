@@ -75,6 +75,8 @@ class SCANPLANNER_OT_plan_scan(JobOperator, bpy.types.Operator):
         hint = planning.coverage_hint(doc)
         if hint:
             self.report({"WARNING"}, hint[0].upper() + hint[1:])
+        if self.job.result.tour_note:
+            self.report({"WARNING"}, f"No tour, the views are in coverage order: {self.job.result.tour_note}")
         return {"FINISHED"}
 
 
@@ -98,6 +100,7 @@ class SCANPLANNER_OT_clear_plan(bpy.types.Operator):
         settings = context.scene.scan_planner
         settings.views.clear()
         settings.summary = ""
+        settings.tour_summary = ""
         settings.verified = False
         self.report({"INFO"}, "Plan cleared")
         return {"FINISHED"}

@@ -32,7 +32,7 @@ def current_document():
         raise PlanFormatError(f"the text '{scene.PLAN_TEXT}' that holds the plan is no longer valid JSON") from None
 
 
-def _export_problem():
+def export_problem():
     try:
         return "There is no plan to export: plan first" if current_document() is None else None
     except PlanFormatError as exc:
@@ -50,7 +50,7 @@ class SCANPLANNER_OT_export_plan(bpy.types.Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context):
-        return check(cls, _export_problem())
+        return check(cls, export_problem())
 
     def execute(self, context):
         try:

@@ -1,4 +1,5 @@
-"""Viewport overlay: sigma labels on registration-graph edges, the selected view's neighbours highlighted.
+"""Viewport overlay: sigma labels on registration-graph edges, the selected view's neighbours highlighted, and
+each scanner's view number (its place in the acquisition order: the tour's, when the plan has one).
 
 Only registered with a user interface (no GPU drawing in background mode).
 """
@@ -29,6 +30,15 @@ def edges_to_draw(context):
     return out
 
 
+def numbers_to_draw(context):
+    """[(world position, text)]: each planned view's number at its scanner, or [] when hidden."""
+    settings = getattr(context.scene, "scan_planner", None)
+    if settings is None or not settings.show_numbers:
+        return []
+    return [(ob.matrix_world.translation.copy(), str(ob["scan_view_id"])) for ob in scene.plan_views()
+            if not ob.hide_viewport]
+
+
 def _draw_lines():
     import gpu
     from gpu_extras.batch import batch_for_shader
@@ -48,9 +58,19 @@ def _draw_labels():
     from bpy_extras.view3d_utils import location_3d_to_region_2d
     context = bpy.context
     settings = getattr(context.scene, "scan_planner", None)
-    if settings is None or not settings.show_labels:
+    if settings is None:
         return
     region, rv3d = context.region, context.region_data
+    for position, text in numbers_to_draw(context):
+        p = location_3d_to_region_2d(region, rv3d, position)
+        if p is None:
+            continue
+        blf.color(0, 1.0, 0.85, 0.2, 1.0)
+        blf.size(0, 14)
+        blf.position(0, p.x + 6, p.y + 6, 0)
+        blf.draw(0, text)
+    if not settings.show_labels:
+        return
     for a, b, sigma, hot in edges_to_draw(context):
         p = location_3d_to_region_2d(region, rv3d, (a + b) / 2)
         if p is None:

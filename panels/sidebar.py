@@ -135,6 +135,12 @@ class SCANPLANNER_PT_solver(_Sidebar, bpy.types.Panel):
         layout.prop(s, "view_cost")
         if s.view_cost == "distance":
             layout.prop(s, "cost_per_metre")
+        layout.prop(s, "order")
+        if s.order == "tour":
+            layout.prop(s, "use_start")
+            sub = layout.column()
+            sub.enabled = s.use_start
+            sub.prop(s, "start")
 
 
 class SCANPLANNER_UL_views(bpy.types.UIList):
@@ -165,13 +171,19 @@ class SCANPLANNER_PT_results(_Sidebar, bpy.types.Panel):
         if s.connecting_added:
             col.label(text=f"{s.connecting_added} connecting views added", icon="ADD")
         col.label(text=f"{s.seconds:.2f} s")
+        if s.tour_summary:
+            col.label(text=f"Tour: {s.tour_summary}", icon="TRACKING")
         layout.template_list("SCANPLANNER_UL_views", "", s, "views", s, "active_view", rows=5)
         row = layout.row(align=True)
         row.operator("scan_planner.look_through", icon="HIDE_OFF")
+        row.operator("scan_planner.export_stations", icon="EXPORT")
         row = layout.row(align=True)
         row.prop(s, "show_frustums", toggle=True)
         row.prop(s, "show_graph", toggle=True)
         row.prop(s, "show_labels", toggle=True)
+        row = layout.row(align=True)
+        row.prop(s, "show_path", toggle=True)
+        row.prop(s, "show_numbers", toggle=True)
 
 
 class SCANPLANNER_PT_verification(_Sidebar, bpy.types.Panel):

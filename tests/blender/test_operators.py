@@ -50,7 +50,7 @@ def test_planning_twice_leaves_one_plan_and_clear_keeps_user_objects(suzanne):
     second = sorted(ob.name for ob in bpy.data.collections["Scan Plan"].objects)
     assert len([n for n in second if n == "Registration Graph"]) == 1
     assert not [ob for ob in bpy.data.objects if ob.name.startswith("Scan_") and "." in ob.name]
-    assert len(bpy.data.cameras) == len(second) - 1
+    assert len(bpy.data.cameras) == len([n for n in second if n.startswith("Scan_")])
     assert bpy.ops.scan_planner.clear() == {"FINISHED"}
     assert len(bpy.data.collections["Scan Plan"].objects) == 0
     assert sorted(ob.name for ob in bpy.data.objects) == ["Suzanne", "User Empty"]

@@ -88,11 +88,12 @@ def test_planning_again_replaces_the_plan_and_nothing_else(ext, planned):
                                      edges=[e for e in doc["registration"]["edges"] if e[1] < 3]))
     scene_mod.build_plan(shorter, [bpy.data.objects["Suzanne"]])
     coll = bpy.data.collections["Scan Plan"]
-    assert sorted(ob.name for ob in coll.objects) == ["Registration Graph", "Scan_000", "Scan_001", "Scan_002"]
+    assert sorted(ob.name for ob in coll.objects) == ["Registration Graph", "Scan Path", "Scan_000", "Scan_001",
+                                                      "Scan_002"]
     assert len(bpy.data.cameras) == n_cameras - (len(doc["views"]) - 3)     # old camera data removed too
     assert "My Cube" in bpy.data.objects and "Guest" in bpy.data.objects
     assert bpy.data.objects["Guest"].users_collection == (bpy.context.scene.collection,)
     scene_mod.clear_plan()
     assert len(coll.objects) == 0 and "Suzanne" in bpy.data.objects and "My Cube" in bpy.data.objects
     assert sorted(ob.name for ob in bpy.data.objects) == ["Guest", "My Cube", "Suzanne"]
-    assert len(bpy.data.cameras) == 0
+    assert len(bpy.data.cameras) == 0 and len(bpy.data.curves) == 0

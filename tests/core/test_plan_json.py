@@ -148,7 +148,7 @@ def test_saved_plan_has_ordinary_file_permissions(run, tmp_path):
 
 def test_timing_holds_seconds_only(run):
     timing = run[0].document["timing"]
-    assert set(timing) == {"total", "sampling", "candidates", "measurability", "connecting", "covering"}
+    assert set(timing) == {"total", "sampling", "candidates", "measurability", "connecting", "covering", "tour"}
     assert all(isinstance(v, float) and v >= 0 for v in timing.values())
     assert run[0].document["diagnostics"]["backend"] == "numpy"
 
