@@ -22,6 +22,12 @@ the fine mesh and measures what the scans cover:
 - ``uncovered``: the connected patches (faces sharing an edge, front with front, back with back) of the
   faces not verified, each with its face count, area and area-weighted centroid, largest first.
 
+With `registration` settings (`core.icp.RegistrationSettings`) every registration edge (a, b) of the plan is
+then registered by point-to-plane ICP, scan b to scan a, from the true pose perturbed
+(`core.icp.register_edges`): the block's ``registration`` sub-block, per edge the pose error ICP ends with,
+its residual and iterations, the overlap, and the motions the overlap leaves unconstrained. The normals are
+those of the fine faces the rays hit (``normals="faces"``) or estimated from each scan's points (``"points"``).
+
 Before any ray is cast the fine mesh must overlap the plan's target and be of about its size
 (`check_overlap`): a mesh in other units or another place is refused with both bounding boxes.
 """
@@ -35,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
+from .icp import Cloud, RegistrationSettings, register_edges
 from .mesh_check import EdgeTable
 from .plan import validate_document
 from .registration import connected_roots
@@ -162,9 +169,19 @@ def uncovered_regions(mesh, verified, pairs=None) -> list:
             for i in order]
 
 
+def scan_cloud(scan_points, view, mesh, settings: RegistrationSettings) -> Cloud:
+    """A simulated scan as an ICP cloud: its points with the normals of the fine faces its rays hit (turned on
+    a face's back), or estimated from the points (settings.normals == 'points'); the view's position as the
+    viewpoint."""
+    if settings.normals == "points":
+        return Cloud.with_pca_normals(scan_points.points, view.position, settings.neighbours)
+    normals = mesh.face_normals[scan_points.faces] * np.where(scan_points.back, -1.0, 1.0)[:, None]
+    return Cloud(scan_points.points, normals, settings.neighbours)
+
+
 def verify_plan(doc, mesh, caster, *, stride=None, max_rays: int = DEFAULT_MAX_RAYS, noise: float = 0.0,
                 dropout: float = 0.0, seed: int = 0, margin: float = 0.0, on_scan=None, progress=None,
-                should_cancel=None) -> Verification:
+                should_cancel=None, registration: RegistrationSettings | None = None) -> Verification:
     """Simulate every view of the plan `doc` against the fine `mesh` and measure the verified coverage.
 
     Parameters
@@ -177,6 +194,8 @@ def verify_plan(doc, mesh, caster, *, stride=None, max_rays: int = DEFAULT_MAX_R
     margin : frustum margin of the simulation (0, the full frustum, is verification's)
     on_scan : callable(ScanPoints) or None, called after each view (to write its point cloud)
     progress : callable(fraction, text) or None; should_cancel : callable() -> bool or None
+    registration : RegistrationSettings or None: register the scans of every registration edge by ICP (the
+        block's `registration`); a plan without edges is refused
 
     Returns
     -------
@@ -193,6 +212,10 @@ def verify_plan(doc, mesh, caster, *, stride=None, max_rays: int = DEFAULT_MAX_R
     if stride is not None and (isinstance(stride, bool) or not isinstance(stride, (int, np.integer))
                                or stride < 1):
         raise PlanInputError(f"stride must be a whole number >= 1, got {stride}")
+    if registration is not None:
+        registration = registration.validated()
+        if not doc["registration"]["edges"]:
+            raise PlanInputError("the plan has no registration edges: nothing to register")
     sensor = Sensor.from_json(doc["sensor"])
     t = doc["target"]
     eps = 1e-4 * math.dist(t["bbox_min"], t["bbox_max"])
@@ -204,7 +227,7 @@ def verify_plan(doc, mesh, caster, *, stride=None, max_rays: int = DEFAULT_MAX_R
     total = scanned_area(mesh)
     verified = np.zeros(len(side_face), dtype=bool)
     first_view = np.full(len(side_face), -1, dtype=np.int64)
-    progression, rays, points, strides = [], 0, 0, []
+    progression, rays, points, strides, clouds = [], 0, 0, [], []
     for i, view in enumerate(views):
         if should_cancel is not None and should_cancel():
             raise PlanCancelled()
@@ -225,6 +248,8 @@ def verify_plan(doc, mesh, caster, *, stride=None, max_rays: int = DEFAULT_MAX_R
                             "stride": int(k)})
         if on_scan is not None:
             on_scan(s)
+        if registration is not None:
+            clouds.append(scan_cloud(s, view, mesh, registration))
     if progress is not None:
         progress(1.0, "scanning: done")
     regions = uncovered_regions(mesh, verified)
@@ -242,8 +267,14 @@ def verify_plan(doc, mesh, caster, *, stride=None, max_rays: int = DEFAULT_MAX_R
                        else int(stride), "max_rays": int(max_rays), "strides": [min(strides), max(strides)],
                        "rays_cast": int(rays), "points": int(points), "range_noise": float(noise),
                        "dropout": float(dropout), "seed": int(seed), "frustum_margin": float(margin)},
-        "seconds": time.perf_counter() - start,
     }
+    if registration is not None:
+        began = time.perf_counter()
+        block["registration"] = register_edges(clouds, [(a, b) for a, b, _ in doc["registration"]["edges"]],
+                                               [v["name"] for v in doc["views"]], registration, progress,
+                                               should_cancel)
+        block["registration"]["seconds"] = time.perf_counter() - began
+    block["seconds"] = time.perf_counter() - start
     return Verification(block, verified, side_face, side_area, first_view)
 
 

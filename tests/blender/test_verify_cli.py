@@ -1,8 +1,11 @@
 """`addon/cli.py verify PLAN.json FINE_MESH` end to end (issue 11): the plan with its verification block, one
-point cloud a view, and every bad input (exit 2, one line on stderr, nothing written)."""
+point cloud a view, the registration of the scans by ICP (--register), and every bad input (exit 2, one line on
+stderr, nothing written)."""
 
+import importlib.util
 import json
 import os
+import re
 
 import jsonschema
 import numpy as np
@@ -38,7 +41,7 @@ def read_ply(path):
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     """A torus planned at 300 samples, a finer torus, the same torus in millimetres, elsewhere, ten times as
-    large in the same place, a plan without views."""
+    large in the same place, a plan without views, one without registration edges."""
     d = tmp_path_factory.mktemp("verify")
     v, f = torus()
     write_obj(d / "torus.obj", v, f)
@@ -48,6 +51,9 @@ def files(tmp_path_factory):
     write_obj(d / "big.obj", (v - [0, 0, 0.03]) * 10 + [0, 0, 0.03], f)
     run_cli("plan", d / "torus.obj", "--samples", "300", "--candidates", "150", "--quiet", "--out", d / "plan.json")
     plan = json.loads((d / "plan.json").read_text())
+    no_edges = json.loads(json.dumps(plan))
+    no_edges["registration"]["edges"] = []
+    (d / "no_edges.json").write_text(json.dumps(no_edges))
     plan["views"], plan["registration"]["edges"] = [], []
     (d / "no_views.json").write_text(json.dumps(plan))
     (d / "a_file").write_text("not a folder\n")
@@ -116,7 +122,89 @@ def test_scale_brings_a_fine_mesh_in_other_units_onto_the_plan(files, tmp_path):
     assert block["scale"] == 0.001 and block["area_fraction_verified"] > 0.9
 
 
+def test_register_reports_every_edge_of_the_plan(files, tmp_path):
+    out = tmp_path / "v.json"
+    proc = run_cli("verify", files / "plan.json", files / "fine.obj", "--out", out, "--quiet", "--register",
+                   "--max-rays", "30000", "--perturb-rotation", "3", "--seed", "2")
+    plan = json.loads((files / "plan.json").read_text())
+    doc = json.loads(out.read_text())
+    assert list(SCHEMA.iter_errors(doc)) == []
+    reg = doc["verification"]["registration"]
+    assert [e["views"] for e in reg["edges"]] == [[a, b] for a, b, _ in plan["registration"]["edges"]]
+    assert reg["total"] == len(plan["registration"]["edges"]) > 0
+    assert reg["perturbation"] == {"translation": "auto", "rotation_deg": 3.0, "seed": 2,
+                                   "rule": reg["perturbation"]["rule"]}
+    assert reg["thresholds"] == {"translation": 0.001, "rotation_deg": 0.1, "min_eigenvalue": 0.001}
+    assert ("cKDTree" in reg["engine"]) == (importlib.util.find_spec("scipy") is not None)       # else numpy's grid
+    assert reg["normals"] == "faces"
+    for e in reg["edges"]:
+        assert e["overlap_points"] > 0 and e["iterations"] > 0 and 0 < e["start_translation"] <= 0.02
+        assert (e["unconstrained"] is None) == (e["min_eigenvalue"] >= 0.001)
+        if e["converged"]:
+            assert e["translation_error"] <= 0.001 and e["rotation_error_deg"] <= 0.1
+        else:
+            assert e["unconstrained"] and e["reason"].startswith("ended ")                 # named, and why
+            # the 96-segment torus turned onto itself by whole segments (3.75 degrees each) about its axis
+            assert e["rotation_error_deg"] / 3.75 == pytest.approx(round(e["rotation_error_deg"] / 3.75), abs=0.02)
+    # a torus is a surface of revolution: its overlaps' weak motion is a turn about its axis (the OBJ's z
+    # through (0, 0): Blender's y through x = z = 0), or a slide along the circle far from it
+    weak = [e for e in reg["edges"] if e["unconstrained"]]
+    turns = [e for e in weak if e["unconstrained"].startswith("turns")]
+    assert len(turns) > len(weak) / 2
+    for e in turns:
+        turn = re.fullmatch(r"turns about y through \(([-\d.]+), [-\d.]+, ([-\d.]+)\)", e["unconstrained"])
+        assert turn and abs(float(turn[1])) < 2e-3 and abs(float(turn[2])) < 2e-3, e["unconstrained"]
+    assert reg["converged"] == sum(e["converged"] for e in reg["edges"]) > reg["total"] / 3
+    assert reg["unconstrained"] == len(weak)
+    assert reg["unconstrained_scans"] == sorted({plan["views"][v]["name"] for e in weak for v in e["views"]})
+    lines = proc.stdout.splitlines()
+    line = next(x for x in lines if x.startswith("registration "))
+    assert line.startswith(f"registration {reg['converged']}/{reg['total']} edges converged within 1 mm and 0.1° "
+                           "from starts 0.2 x the overlap's radius (at most 20 mm) and 3° off")
+    assert f"{len(weak)} unconstrained" in line
+    for e in reg["edges"]:                    # one line for each edge that failed or leaves a motion free
+        a, b = e["views"]
+        shown = [x for x in lines if x.startswith(f"  edge {a}-{b} ")]
+        assert len(shown) == (0 if e["converged"] and not e["unconstrained"] else 1)
+        if shown:
+            assert e["reason"] in shown[0] and ("failed" in shown[0]) == (not e["converged"])
+
+
+def test_register_names_the_edges_of_a_flat_plate_that_slide(tmp_path):
+    # a plate: its views' overlaps are flat, free to slide in the plate's plane and turn about its normal
+    v = np.array([[x, y, z] for x in (-0.1, 0.1) for y in (-0.1, 0.1) for z in (0.0, 0.004)])
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    write_obj(tmp_path / "plate.obj", v, f)
+    run_cli("plan", tmp_path / "plate.obj", "--samples", "300", "--candidates", "150", "--quiet",
+            "--out", tmp_path / "plan.json")
+    proc = run_cli("verify", tmp_path / "plan.json", tmp_path / "plate.obj", "--out", tmp_path / "v.json",
+                   "--quiet", "--register", "--max-rays", "20000", "--perturb-translation", "0.003")
+    reg = json.loads((tmp_path / "v.json").read_text())["verification"]["registration"]
+    assert reg["perturbation"]["translation"] == 0.003 and reg["total"] > 2
+    # every overlap is on the plate's top face (the OBJ's z = 0.004: Blender's y = -0.004)
+    for e in reg["edges"]:
+        free = re.fullmatch(r"slides in the plane normal to y; turns about y through \([-\d.]+, ([-\d.]+), [-\d.]+\)",
+                            e["unconstrained"])
+        assert free and float(free[1]) == pytest.approx(-0.004, abs=1e-4), e["unconstrained"]
+        assert e["min_eigenvalue"] < 1e-9
+    flat = reg["edges"]
+    names = {v["name"] for v in json.loads((tmp_path / "plan.json").read_text())["views"]}
+    assert set(reg["unconstrained_scans"]) <= names and reg["unconstrained"] == sum(
+        bool(e["unconstrained"]) for e in reg["edges"]) > 0
+    for e in flat:
+        a, b = e["views"]
+        assert f"  edge {a}-{b} " in proc.stdout and e["reason"] in proc.stdout
+
+
 BAD = [
+    (["{d}/no_edges.json", "{d}/torus.obj", "--register"],
+     "has no registration edges: nothing to register (--register)"),
+    (["{d}/plan.json", "{d}/torus.obj", "--perturb-rotation", "3"], "--perturb-rotation needs --register"),
+    (["{d}/plan.json", "{d}/torus.obj", "--register", "--perturb-translation", "far"],
+     "--perturb-translation must be a number >= 0 (metres) or auto, got far"),
+    (["{d}/plan.json", "{d}/torus.obj", "--register", "--perturb-rotation", "100"],
+     "--perturb-rotation must be a number of degrees in [0, 90], got 100"),
     (["{d}/plan.json", "{d}/elsewhere.obj"], "the fine mesh does not overlap the plan's target"),
     (["{d}/plan.json", "{d}/torus_mm.obj"], "the fine mesh does not overlap the plan's target"),
     (["{d}/plan.json", "{d}/big.obj"], "the fine mesh is 10 times the size of the plan's target"),
