@@ -133,14 +133,18 @@ def build_parser():
     p.add_argument("--out", metavar="PLAN.json", help="view-plan JSON to write")
     p.add_argument("--blend", metavar="FILE.blend", help="save the scene with the plan")
     p.add_argument("--render", metavar="FILE.png", help="render a picture of the plan")
+    p.add_argument("--map", metavar="FILE.png",
+                   help="render a top-down map: the stations numbered, the tour path, a scale bar (a room or a "
+                        "floor cut below its ceiling)")
     p.add_argument("--stations", metavar="FILE.csv",
                    help="write the stations: id, name, x, y, z, heading, pitch, roll (degrees), the view each "
                         "registers to and the coverage it adds")
     p.add_argument("--dump-matrix", metavar="FILE.npz", help="write the measurability matrix and its inputs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_parser("presets", help="list the sensor presets and their parameters")
-    from . import verify_command
+    from . import report_command, verify_command
     verify_command.add_parser(sub)
+    report_command.add_parser(sub)
     return parser
 
 
@@ -515,7 +519,7 @@ def cmd_plan(args):
         raise PlanInputError(f"--scale must be a positive number, got {args.scale:g}")
     outputs = Outputs()
     for path, option in ((args.out, "--out"), (args.blend, "--blend"), (args.render, "--render"),
-                         (args.stations, "--stations"), (args.dump_matrix, "--dump-matrix")):
+                         (args.map, "--map"), (args.stations, "--stations"), (args.dump_matrix, "--dump-matrix")):
         outputs.add(path, option)
     if args.mesh is not None:
         target.check_mesh_file(args.mesh, args.object)
@@ -535,6 +539,8 @@ def cmd_plan(args):
         if args.render:
             outputs.stage("--render", lambda path: render.render_plan(path, doc), suffix=".png",
                           complete=complete_png)
+        if args.map:
+            outputs.stage("--map", lambda path: render.render_map(path, doc), suffix=".png", complete=complete_png)
         if args.blend:
             outputs.stage("--blend", save_blend, suffix=".blend", complete=complete_blend)
         outputs.commit()
@@ -553,6 +559,9 @@ def main(argv=None):
         if args.command == "verify":
             from .verify_command import cmd_verify
             return cmd_verify(args)
+        if args.command == "report":
+            from .report_command import cmd_report
+            return cmd_report(args)
         return cmd_plan(args)
     except PlanInputError as exc:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
