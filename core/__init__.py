@@ -19,10 +19,16 @@ Modules, in pipeline order:
 - `triangle_tree`  an implicit bounding-sphere tree of the triangles, traversed for many queries at once
 - `simulate`       scans simulated on a fine model along the sensor's own pattern; PLY point clouds
 - `verify`         verified coverage of a plan on a fine model, its progression and uncovered regions
+- `icp`            point-to-plane ICP of simulated scans; the motions an overlap leaves free, in words
 - `registration`   cross-correlation sigma and the registration graph
 - `connecting`     views added between the components of the candidates' registration graph
 - `covering/`      the covering solvers by name: greedy, registration-greedy, best, exact (its own index)
+- `tour`           the views' route from a start, each next view registering with one taken before
+- `walking`        walking distances and paths through an enclosure's free space at tripod height
+- `stations`       the crew's table of stations (CSV)
 - `plan`           the plan and its view-plan JSON (version 1)
+- `figures`        views per polygon, the extended Gaussian image and the graph layout of the report
+- `report_svg`, `report_page`  the report's plots (SVG) and its HTML page
 - `budget`         the peak memory of a run, estimated and checked before it starts
 - `pipeline`       settings and the whole run with progress and cancel
 
