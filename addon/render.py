@@ -29,7 +29,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from .scene import COLLECTION, OWNED, view_matrix
+from .scene import COLLECTION, OWNED, remove_unused, view_matrix
 
 PICTURE_COLLECTION = "Scan Plan Picture"
 OVERVIEW_SIZE = (1280, 960)
@@ -374,7 +374,7 @@ class Pictures:
                 bpy.data.objects.remove(ob, do_unlink=True)
             except ReferenceError:
                 pass
-            self._remove_data(data)
+            remove_unused(data)
         self.made = []
         if self.collection is not None:
             bpy.data.collections.remove(self.collection)
@@ -389,22 +389,6 @@ class Pictures:
         if self.world is not None:
             bpy.data.worlds.remove(self.world)
             self.world = None
-
-    @staticmethod
-    def _remove_data(data):
-        if data is None:
-            return
-        try:
-            if data.users:
-                return
-            if isinstance(data, bpy.types.Mesh):
-                bpy.data.meshes.remove(data)
-            elif isinstance(data, bpy.types.Camera):
-                bpy.data.cameras.remove(data)
-            elif isinstance(data, bpy.types.Curve):
-                bpy.data.curves.remove(data)
-        except ReferenceError:
-            pass
 
     # -- objects of the pictures --
 
@@ -437,7 +421,7 @@ class Pictures:
             data = ob.data
             self.made = [(o, d) for o, d in self.made if o != ob]
             bpy.data.objects.remove(ob, do_unlink=True)
-            self._remove_data(data)
+            remove_unused(data)
 
     def surface(self):
         """Centres (n, 3), unit normals (n, 3) and areas (n,) of the copies' polygons, world space."""

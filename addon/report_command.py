@@ -19,6 +19,7 @@ from ..core.verify import check_overlap
 from . import planning, report, target
 from .commands import Outputs, ProgressBar, complete_png, load_targets
 from .defaults import BACKEND
+from .verify_command import check_folder
 
 BUILTIN_SUZANNE = "builtin:suzanne"
 
@@ -61,24 +62,6 @@ def target_args(args, doc):
     return argparse.Namespace(mesh=source, object=obj, scale=scale)
 
 
-def check_folder(path):
-    """Refuse a --out folder that cannot be written, before any work; returns its real path."""
-    full = os.path.realpath(os.path.abspath(path))
-    if os.path.exists(full):
-        if not os.path.isdir(full):
-            raise PlanInputError(f"cannot write --out {path}: it is not a folder")
-        if not os.access(full, os.W_OK | os.X_OK):
-            raise PlanInputError(f"cannot write --out {path}: permission denied")
-        return full
-    parent = os.path.dirname(full)
-    if not os.path.isdir(parent):
-        raise PlanInputError(f"cannot write --out {path}: folder {os.path.dirname(os.path.abspath(path))} "
-                             "does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise PlanInputError(f"cannot write --out {path}: permission denied")
-    return full
-
-
 def cmd_report(args):
     began = time.perf_counter()
     if args.view_pictures < 0:
@@ -86,7 +69,7 @@ def cmd_report(args):
     doc = load_document(args.plan)
     if not doc["views"]:
         raise PlanInputError(f"plan {args.plan} has no views: nothing to report")
-    folder = check_folder(args.out)
+    folder, _ = check_folder(args.out, "--out")
     load = target_args(args, doc)
     names = report.asset_names(doc, args.view_pictures)
     made = []                       # folders made here, removed again when the report fails

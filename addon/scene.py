@@ -52,13 +52,23 @@ def _remove_object(ob):
     """Remove one of the planner's objects and its data when nothing else uses it."""
     data = ob.data
     bpy.data.objects.remove(ob, do_unlink=True)
-    if data is not None and data.users == 0:
-        if isinstance(data, bpy.types.Camera):
-            bpy.data.cameras.remove(data)
-        elif isinstance(data, bpy.types.Mesh):
-            bpy.data.meshes.remove(data)
-        elif isinstance(data, bpy.types.Curve):
-            bpy.data.curves.remove(data)
+    remove_unused(data)
+
+
+def remove_unused(data):
+    """Remove a mesh, camera or curve datablock that nothing uses any more (None, or one already removed: nothing)."""
+    if data is None:
+        return
+    try:
+        if data.users:
+            return
+        for kind, pool in ((bpy.types.Mesh, bpy.data.meshes), (bpy.types.Camera, bpy.data.cameras),
+                           (bpy.types.Curve, bpy.data.curves)):
+            if isinstance(data, kind):
+                pool.remove(data)
+                return
+    except ReferenceError:
+        pass
 
 
 def plan_collection(scene):

@@ -138,21 +138,22 @@ def _registration(args):
                                 seed=args.seed).validated()
 
 
-def check_scans_dir(path):
-    """Refuse a --scans folder that cannot be written, before any work; returns (folder, whether it exists)."""
+def check_folder(path, option):
+    """Refuse an output folder (`option` names it) that cannot be written, before any work; returns (its real
+    path, whether it exists). verify's --scans and report's --out."""
     full = os.path.realpath(os.path.abspath(path))
     if os.path.exists(full):
         if not os.path.isdir(full):
-            raise PlanInputError(f"cannot write --scans {path}: it is not a folder")
+            raise PlanInputError(f"cannot write {option} {path}: it is not a folder")
         if not os.access(full, os.W_OK | os.X_OK):
-            raise PlanInputError(f"cannot write --scans {path}: permission denied")
+            raise PlanInputError(f"cannot write {option} {path}: permission denied")
         return full, True
     parent = os.path.dirname(full)
     if not os.path.isdir(parent):
-        raise PlanInputError(f"cannot write --scans {path}: folder {os.path.dirname(os.path.abspath(path))} "
+        raise PlanInputError(f"cannot write {option} {path}: folder {os.path.dirname(os.path.abspath(path))} "
                              "does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise PlanInputError(f"cannot write --scans {path}: permission denied")
+        raise PlanInputError(f"cannot write {option} {path}: permission denied")
     return full, False
 
 
@@ -217,7 +218,7 @@ def cmd_verify(args):
     stride, registration = _check_options(args)
     outputs = Outputs()
     outputs.add(args.out, "--out")
-    scans = check_scans_dir(args.scans) if args.scans else None
+    scans = check_folder(args.scans, "--scans") if args.scans else None
     doc = load_document(args.plan)
     if not doc["views"]:
         raise PlanInputError(f"plan {args.plan} has no views: nothing to verify")

@@ -40,9 +40,7 @@ def run_limited(args, tmp_path, address_space=None, file_size=None, timeout=120)
         finally:
             proc.returncode = 0             # reaped here: Popen must not wait for it again
         seconds = time.perf_counter() - t
-    text = err_path.read_text()
-    # The bpy wheel's offscreen EGL context may complain when rendering; that is not ours.
-    lines = [line for line in text.splitlines() if not line.startswith("EGL Error")]
+    lines = err_path.read_text().splitlines()         # renders filter Blender's EGL lines (addon/render.py)
     return os.waitstatus_to_exitcode(status), lines, seconds, usage.ru_maxrss * 1024
 
 
