@@ -149,9 +149,12 @@ def test_interrupt_exits_130_and_writes_nothing(tmp_path):
     from conftest import CLI, ROOT
     out = tmp_path / "plan.json"
     # Large enough that the measurability stage outlasts a loaded machine's delay in reading its line.
+    # Ctrl+C as in a terminal: a shell's background job (make test started with &) ignores SIGINT, and Python
+    # started with SIGINT ignored keeps ignoring it, so the child gets the default disposition back.
     proc = subprocess.Popen([sys.executable, CLI, "plan", "--scale", "0.1", "--samples", "12000", "--candidates",
                              "12000", "--backend", "bvh", "--out", str(out)], cwd=ROOT, stderr=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     for line in proc.stdout:                 # not a terminal: one line per stage, on stdout
         if "measurability" in line:
             break
