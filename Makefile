@@ -29,9 +29,13 @@ $(LTS_STAMP): requirements-lts.txt
 	$(LTS_PY) -m pip install --quiet -r requirements-lts.txt
 	touch $(LTS_STAMP)
 
-# The blender tier again against Blender 4.2 LTS, the manifest's blender_version_min.
+# The blender tier again against Blender 4.2 LTS, the manifest's blender_version_min, but for the files that test
+# the planner's own logic through the command line (input checks, atomic writes, verification and ICP figures,
+# the report's page, nbv), which does not change with Blender's version: the Blender parts they use (importers,
+# renders, .blend files, operators, panels, the extension's install) are tested here by the other files.
+LTS_SAME_ON_ANY_BLENDER := test_bad_input test_sizes_and_writes test_verify_cli test_report test_nbv_cli
 test-lts: $(LTS_STAMP)
-	$(LTS_PY) -m pytest -q tests/blender
+	$(LTS_PY) -m pytest -q tests/blender $(foreach t,$(LTS_SAME_ON_ANY_BLENDER),--ignore=tests/blender/$(t).py)
 
 # dist/scan_planner-<version>.zip (any platform, no wheels) and dist/scan_planner-<version>-<platform>.zip for
 # linux_x64, windows_x64, macos_arm64, macos_x64 bundling the accelerators' wheels (downloaded into build/wheels),

@@ -104,7 +104,9 @@ def test_the_plan_operator_refuses_oversized_settings_and_changes_nothing(suzann
     resource.setrlimit(resource.RLIMIT_AS, (vm_size() + 1_500_000_000, hard))   # 1.5 GB to spare
     try:
         t = time.perf_counter()
-        with pytest.raises(RuntimeError, match=r"about [\d.,]+ GB needed, 1\.[45] GB available "
+        # The headroom is read in the operator, after its worker thread's first allocations (a new malloc arena
+        # reserves address space): 1.2-1.5 GB of the 1.5 given, by what the process did before.
+        with pytest.raises(RuntimeError, match=r"about [\d.,]+ GB needed, 1\.[2-5] GB available "
                                                r"\(address-space limit \(ulimit -v\)\): use at most "):
             bpy.ops.scan_planner.plan()
         seconds = time.perf_counter() - t
