@@ -21,20 +21,30 @@ def two_blocks():
                  box((0.04, -0.02, 0.0), (0.07, 0.05, 0.025)))
 
 
-@pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
-                                                 ("desktop-triangulation", "view-sphere"),
-                                                 ("dslr-24mp", "view-sphere")])
-def test_matrix_equals_independent_evaluation(sensor_name, method):
+def against_reference(sensor_name, candidate_method, n_samples, n_candidates, method=None):
+    """(matrix, the reference's dense matrix) of two_blocks() seen by a preset's views, in small chunks (with
+    `method`, "culling" or "hierarchical", given the mesh too); a camera's range and density set for the blocks'
+    size."""
     mesh = TargetMesh.from_arrays(*two_blocks())
     sensor = preset(sensor_name)
     if sensor.type == "camera":
         sensor = sensor.with_overrides(range=(0.1, 0.5), min_density=2000.0)
-    samples = sample_surface(mesh, 150, seed=2)
-    cands = generate(method, mesh, sensor, 40, seed=2)
+    samples = sample_surface(mesh, n_samples, seed=2)
+    cands = generate(candidate_method, mesh, sensor, n_candidates, seed=2)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, block_entries=97, chunk_pairs=301)
+    extra = {} if method is None else {"mesh": mesh, "method": method}
+    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, block_entries=97, chunk_pairs=301,
+                              **extra)
     expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
                                 sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    return m, expected
+
+
+@pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
+                                                 ("desktop-triangulation", "view-sphere"),
+                                                 ("dslr-24mp", "view-sphere")])
+def test_matrix_equals_independent_evaluation(sensor_name, method):
+    m, expected = against_reference(sensor_name, method, 150, 40)
     got = m.to_dense()
     assert expected.sum() > 100          # the case is not trivially empty
     assert (got != expected).sum() == 0

@@ -18,7 +18,7 @@ from core.triangle_tree import TriangleTree
 from core.visibility_proofs import AZIMUTH_BINS, LocalClearance, max_sin_elevation
 from helpers import box, merge, quad
 from reference import moller_trumbore_first_hit, reference_matrix
-from test_measurability_reference import two_blocks
+from test_measurability_reference import against_reference, two_blocks
 
 
 def test_max_elevation_of_a_triangle_is_the_largest_over_its_points():
@@ -105,20 +105,10 @@ def _inside(mesh, face, p):
 @pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
                                                  ("dslr-24mp", "view-sphere")])
 def test_hierarchical_matrix_equals_independent_evaluation(sensor_name, method):
-    mesh = TargetMesh.from_arrays(*two_blocks())
-    sensor = preset(sensor_name)
-    if sensor.type == "camera":
-        sensor = sensor.with_overrides(range=(0.1, 0.5), min_density=2000.0)
-    samples = sample_surface(mesh, 300, seed=2)
-    cands = generate(method, mesh, sensor, 60, seed=2)
-    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical",
-                              block_entries=97, chunk_pairs=301)
-    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
-                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    m, expected = against_reference(sensor_name, method, 300, 60, method="hierarchical")
     assert expected.sum() > 300
     assert (m.to_dense() != expected).sum() == 0
-    culled = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    culled, _ = against_reference(sensor_name, method, 300, 60, method="culling")
     # Segments proven free took no ray: the same matrix for fewer rays.
     assert m.stats["segments_proven"] > 0.3 * expected.sum()
     assert m.stats["rays_cast"] < culled.stats["rays_cast"]
