@@ -304,23 +304,6 @@ def _tube_nodes():
         links.new(circle.outputs["Curve"], to_mesh.inputs["Profile Curve"])
         links.new(to_mesh.outputs["Mesh"], sink.inputs["Geometry"])
     return _radius_nodes(TUBES, build)
-    group = bpy.data.node_groups.new(TUBES, "GeometryNodeTree")
-    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    radius = group.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")
-    radius.default_value = 0.001
-    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    nodes, links = group.nodes, group.links
-    source, sink = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
-    to_curve = nodes.new("GeometryNodeMeshToCurve")
-    circle = nodes.new("GeometryNodeCurvePrimitiveCircle")
-    circle.inputs["Resolution"].default_value = 8
-    to_mesh = nodes.new("GeometryNodeCurveToMesh")
-    links.new(source.outputs["Geometry"], to_curve.inputs["Mesh"])
-    links.new(source.outputs["Radius"], circle.inputs["Radius"])
-    links.new(to_curve.outputs["Curve"], to_mesh.inputs["Curve"])
-    links.new(circle.outputs["Curve"], to_mesh.inputs["Profile Curve"])
-    links.new(to_mesh.outputs["Mesh"], sink.inputs["Geometry"])
-    return group
 
 
 def paint_coverage(ob, sample_points, sample_status):
@@ -419,15 +402,3 @@ def _points_nodes():
         links.new(source.outputs["Radius"], to_points.inputs["Radius"])
         links.new(to_points.outputs["Points"], sink.inputs["Geometry"])
     return _radius_nodes(POINTS_NODES, build)
-    group = bpy.data.node_groups.new(POINTS_NODES, "GeometryNodeTree")
-    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    radius = group.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")
-    radius.default_value = 0.001
-    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    nodes, links = group.nodes, group.links
-    source, sink = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
-    to_points = nodes.new("GeometryNodeMeshToPoints")
-    links.new(source.outputs["Geometry"], to_points.inputs["Mesh"])
-    links.new(source.outputs["Radius"], to_points.inputs["Radius"])
-    links.new(to_points.outputs["Points"], sink.inputs["Geometry"])
-    return group

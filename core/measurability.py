@@ -292,7 +292,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
-    occluders = occlusion.Occluders.of(mesh) if mesh is not None else None
+    occluders = mesh.occluders if mesh is not None else None
     # Per (position, patch): 0 not probed yet, 1 proven hidden, 2 not proven (left to the rays).
     block_state = np.zeros((len(positions), P), dtype=np.int8) if occluders is not None else None
     cell_radius = float(sensor.baseline) if sensor.type == "triangulation" else 0.0

@@ -10,6 +10,7 @@ what it found is `mesh.findings`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +59,13 @@ class TargetMesh:
         object.__setattr__(self, "face_normals", cross / norm[:, None])
         if self.two_sided is None:
             object.__setattr__(self, "two_sided", np.zeros(len(self.faces), dtype=bool))
+
+    @functools.cached_property
+    def occluders(self):
+        """The planar regions that hide what lies behind them (core/occlusion.py): made once per mesh, for the
+        run's measurability and every connecting round's."""
+        from .occlusion import Occluders
+        return Occluders.of(self)
 
     @classmethod
     def from_arrays(cls, vertices, faces, name="target", source="", objects=1, face_objects=None,

@@ -4,11 +4,10 @@ import bpy
 
 from ..addon import planning, scene
 from ..addon.job import PlanJob
-from ..addon.target import kind_of
 from ..core import budget
 from ..core.errors import PlanInputError
 from .modal import JobOperator
-from .poll import check
+from .poll import check, mesh_problem
 
 
 def target_problem(context):
@@ -16,15 +15,7 @@ def target_problem(context):
     ob = context.active_object
     if ob is None:
         return "No active object: select the mesh to plan"
-    if ob.type != "MESH":
-        return f"Active object '{ob.name}' is {kind_of(ob)}, not a mesh"
-    if context.mode != "OBJECT":
-        return "Switch to Object Mode to plan"
-    if ob.get(scene.OWNED):
-        return f"'{ob.name}' belongs to the plan; select the target mesh"
-    if len(ob.data.polygons) == 0:
-        return f"Mesh '{ob.name}' has no faces"
-    return None
+    return mesh_problem(context, ob, "Active object", "plan", "select the target mesh")
 
 
 class SCANPLANNER_OT_plan_scan(JobOperator, bpy.types.Operator):

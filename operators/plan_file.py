@@ -39,14 +39,11 @@ def export_problem():
         return str(exc)
 
 
-class SCANPLANNER_OT_export_plan(bpy.types.Operator, ExportHelper):
-    """Write the current plan as a view-plan JSON file"""
+class ExportDocument(ExportHelper):
+    """An export of the scene's plan, checked whole first, to a file written atomically: a subclass gives
+    `text(doc)` and `written(doc)`, the report's words."""
 
-    bl_idname = "scan_planner.export_plan"
-    bl_label = "Export Plan"
     bl_options = {"REGISTER"}
-    filename_ext = ".json"
-    filter_glob: bpy.props.StringProperty(default="*.json", options={"HIDDEN"})
 
     @classmethod
     def poll(cls, context):
@@ -54,12 +51,28 @@ class SCANPLANNER_OT_export_plan(bpy.types.Operator, ExportHelper):
 
     def execute(self, context):
         try:
-            write_atomic(self.filepath, dumps(validate_document(current_document())))
+            doc = validate_document(current_document())
+            write_atomic(self.filepath, self.text(doc))
         except (OSError, PlanInputError) as exc:
-            self.report({"ERROR"}, f"Could not write {self.filepath}: {exc}")
+            self.report({"ERROR"}, f"Could not write {self.filepath}: {getattr(exc, 'strerror', None) or exc}")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Plan written to {self.filepath}")
+        self.report({"INFO"}, self.written(doc))
         return {"FINISHED"}
+
+
+class SCANPLANNER_OT_export_plan(ExportDocument, bpy.types.Operator):
+    """Write the current plan as a view-plan JSON file"""
+
+    bl_idname = "scan_planner.export_plan"
+    bl_label = "Export Plan"
+    filename_ext = ".json"
+    filter_glob: bpy.props.StringProperty(default="*.json", options={"HIDDEN"})
+
+    def text(self, doc):
+        return dumps(doc)
+
+    def written(self, doc):
+        return f"Plan written to {self.filepath}"
 
 
 class SCANPLANNER_OT_import_plan(bpy.types.Operator, ImportHelper):

@@ -6,13 +6,12 @@ import bpy
 
 from ..addon import planning, scene, verification
 from ..addon.job import VerifyJob
-from ..addon.target import kind_of
 from ..core.errors import PlanInputError
 from ..core.plan import dumps, validate_document
 from ..core.verify import check_overlap
 from .modal import JobOperator
 from .plan_file import current_document, plan_present
-from .poll import check
+from .poll import check, mesh_problem
 
 OVERLAP_HINT = "check the fine object's location and scale"
 
@@ -24,15 +23,7 @@ def verify_problem(context):
     ob = context.scene.scan_planner.fine_object
     if ob is None:
         return "Choose the fine model to verify against (Verification: Fine Model)"
-    if ob.type != "MESH":
-        return f"Fine model '{ob.name}' is {kind_of(ob)}, not a mesh"
-    if ob.get(scene.OWNED):
-        return f"'{ob.name}' belongs to the plan; choose the fine model"
-    if context.mode != "OBJECT":
-        return "Switch to Object Mode to verify"
-    if len(ob.data.polygons) == 0:
-        return f"Mesh '{ob.name}' has no faces"
-    return None
+    return mesh_problem(context, ob, "Fine model", "verify", "choose the fine model")
 
 
 class SCANPLANNER_OT_verify(JobOperator, bpy.types.Operator):

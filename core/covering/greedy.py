@@ -99,9 +99,7 @@ def greedy(matrix: SparseBoolMatrix, weights, target_coverage: float = 1.0, prog
     result.target_met = state.done(target)
     if not result.target_met:
         result.message = "no candidate adds coverage"
-    result.seconds = time.perf_counter() - t0
-    result.cost = float(state.costs[result.selected].sum())
-    return result
+    return finished(result, state, t0)
 
 
 def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: float = 1.0,
@@ -136,9 +134,15 @@ def registration_greedy(matrix: SparseBoolMatrix, weights, target_coverage: floa
     result.target_met = state.done(target)
     if not result.target_met:
         result.message = unregistered_message(state, threshold, graph)
+    return finished(result, state, t0, graph)
+
+
+def finished(result: CoverResult, state: _State, t0: float, graph: RegistrationGraph | None = None) -> CoverResult:
+    """`result` with its seconds since t0, its cost and, for the registered solvers, the graph's counts."""
     result.seconds = time.perf_counter() - t0
     result.cost = float(state.costs[result.selected].sum())
-    result.graph = graph.stats
+    if graph is not None:
+        result.graph = graph.stats
     return result
 
 

@@ -52,7 +52,7 @@ import numpy as np
 from ..errors import PlanInputError
 from ..registration import RegistrationGraph, check_threshold, widest_reach
 from ..sparse import SparseBoolMatrix, gather_runs, stable_order
-from .greedy import _record, _State, registered_walk, unregistered_message
+from .greedy import _record, _State, finished, registered_walk, unregistered_message
 from .result import CoverResult, check_target, check_time_limit
 
 __all__ = ["nbv", "pair_densities", "drop_superseded", "NBV_DEFAULT_TIME_LIMIT"]
@@ -285,10 +285,7 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
                           f"{100 * target:g}%): raise the time limit to plan the rest")
     elif not result.target_met:
         result.message = unregistered_message(state, threshold, graph)
-    result.seconds = time.perf_counter() - t0
-    result.cost = float(state.costs[result.selected].sum())
-    result.graph = graph.stats
-    return result
+    return finished(result, state, t0, graph)
 
 
 def _replay(matrix: SparseBoolMatrix, weights, columns, bridge_of) -> CoverResult:
