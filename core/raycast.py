@@ -2,7 +2,10 @@
 
 A ray caster has a ``name`` and ``first_hit(origins, directions, max_distance)``
 returning the distance to the first hit within ``max_distance`` (inf where
-there is none) and the face hit (-1 where none). Backends:
+there is none) and the face hit (-1 where none). A caster may also have
+``blocked(origins, directions, max_distance)``, whether anything is hit closer
+than ``max_distance``: the question visibility asks, which Embree answers
+without locating the hit. Backends:
 
 - ``NumpyRayCaster`` brute force (Moeller-Trumbore over all faces, chunked);
   exact reference for small meshes and core tests.
@@ -13,6 +16,8 @@ there is none) and the face hit (-1 where none). Backends:
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
@@ -41,9 +46,26 @@ def segments_free(caster, sensor_positions, points, eps: float):
     free = np.ones(len(points), dtype=bool)
     todo = limit > 0
     if todo.any():
-        dist, _ = caster.first_hit(sensor_positions[todo], w[todo] / length[todo, None], limit[todo])
-        free[todo] = ~(dist < limit[todo])
+        free[todo] = ~blocked(caster, sensor_positions[todo], w[todo] / length[todo, None], limit[todo])
     return free
+
+
+def blocked(caster, origins, directions, max_distance):
+    """Whether each ray hits the mesh closer than its ``max_distance``.
+
+    Parameters
+    ----------
+    origins, directions : (n, 3) float (unit directions)
+    max_distance : (n,) float
+
+    Returns
+    -------
+    blocked : (n,) bool
+    """
+    if hasattr(caster, "blocked"):
+        return caster.blocked(origins, directions, max_distance)
+    dist, _ = caster.first_hit(origins, directions, max_distance)
+    return dist < max_distance
 
 
 class NumpyRayCaster:
@@ -111,8 +133,19 @@ def embree_status():
     return _EMBREE
 
 
+# Rays a thread's `blocked` query takes at a time: large enough that the call's overhead vanishes.
+EMBREE_CHUNK = 65_536
+
+
 class EmbreeRayCaster:
-    """Embree ray caster through trimesh's embreex binding (float32 geometry)."""
+    """Embree ray caster through trimesh's embreex binding (float32 geometry).
+
+    ``first_hit`` goes through trimesh (its hit points are recomputed in float64);
+    ``blocked`` asks embreex directly for hits closer than each ray's limit, on a
+    scene moved and scaled as trimesh's is (the box's corner at 0, its size 100)
+    so that float32 keeps 1e-7 of the box, in chunks on all cores (embreex lets
+    go of the GIL while it traces).
+    """
 
     name = "embree"
 
@@ -121,9 +154,40 @@ class EmbreeRayCaster:
         if not ok:
             raise PlanInputError(message)
         import trimesh
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
         from trimesh.ray.ray_pyembree import RayMeshIntersector
-        self._mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
+        vertices = np.asarray(vertices, dtype=np.float64)
+        self._mesh = trimesh.Trimesh(vertices, np.asarray(faces), process=False)
         self._rays = RayMeshIntersector(self._mesh)
+        self._origin = vertices.min(axis=0) if len(vertices) else np.zeros(3)
+        size = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+        self._scale = 100.0 / size if size > 0 else 1.0
+        self._scene = rtcore_scene.EmbreeScene()
+        scaled = ((vertices - self._origin) * self._scale).astype(np.float32)
+        TriangleMesh(self._scene, scaled[np.asarray(faces)])
+        self._threads = None
+
+    def blocked(self, origins, directions, max_distance):
+        """Whether each ray hits a face closer than its limit: ``(n,) bool``."""
+        n = len(origins)
+        if n == 0:
+            return np.zeros(0, dtype=bool)
+        o = ((np.asarray(origins, dtype=np.float64) - self._origin) * self._scale).astype(np.float32)
+        d = np.asarray(directions, dtype=np.float32)
+        limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (n,)) * self._scale
+        limit = np.minimum(limit, 3.0e38).astype(np.float32)
+        chunks = [slice(s, s + EMBREE_CHUNK) for s in range(0, n, EMBREE_CHUNK)]
+
+        def trace(part):
+            return self._scene.run(o[part], d[part], dists=limit[part]) != -1
+
+        if len(chunks) == 1:
+            return trace(chunks[0])
+        if self._threads is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._threads = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)))
+        return np.concatenate(list(self._threads.map(trace, chunks)))
 
     def first_hit(self, origins, directions, max_distance):
         """Returns ``distance (n,)`` (inf = no hit) and ``face (n,)`` (-1 = none)."""

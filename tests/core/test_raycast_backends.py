@@ -42,3 +42,27 @@ def test_first_hit_matches_the_reference(backend):
 def test_auto_takes_embree_when_installed():
     v, f = scene()
     assert make_caster("auto", v, f).name == ("embree" if HAVE_EMBREE else "numpy")
+
+
+@pytest.mark.parametrize("backend", CORE_BACKENDS)
+def test_blocked_matches_the_reference_across_chunks(backend, monkeypatch):
+    """`raycast.blocked` (Embree's own bounded query, split over threads) against the reference's first hits,
+    on a scene far from the origin so that the float32 scene's move and scale matter."""
+    import core.raycast as raycast
+    monkeypatch.setattr(raycast, "EMBREE_CHUNK", 97)  # many chunks, an uneven last one
+    v, f = scene()
+    v = v * 3.0 + np.array([1000.0, -2000.0, 50.0])
+    rng = np.random.default_rng(2)
+    origins = rng.uniform([990, -2010, 40], [1010, -1990, 60], size=(2000, 3))
+    targets = rng.uniform([1000.2, -1999.8, 50.2], [1002.8, -1997.7, 54.8], size=(2000, 3))
+    length = np.linalg.norm(targets - origins, axis=1)
+    dirs = (targets - origins) / length[:, None]
+    expected = moller_trumbore_first_hit(v, f)(origins, dirs)
+    limit = rng.uniform(0.2, 1.2, size=2000) * length
+    far_from_limit = np.abs(expected - limit) > 1e-6
+    want = expected < limit
+    assert 300 < want.sum() < 1700
+    got = raycast.blocked(make_caster(backend, v, f), origins, dirs, limit)
+    assert got.dtype == bool and got.shape == (2000,)
+    np.testing.assert_array_equal(got[far_from_limit], want[far_from_limit])
+    assert len(raycast.blocked(make_caster(backend, v, f), origins[:0], dirs[:0], limit[:0])) == 0
