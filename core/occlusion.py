@@ -6,7 +6,9 @@ then hit the wall (10.3 M rays for 2.9 M measurable pairs at 10,000 x 1,500).
 Here one probe ray per (position, patch) block, from the position to the
 patch's centre, finds what is in between; when it hits a planar region (the
 coplanar triangles joined to the one hit by shared edges: a wall's face around
-its doorway, a table top) that the whole shaft crosses, no sample of the patch
+its doorway, a table top; edges cut where a T-junction meets them, so a wall
+modelled as rectangles around its openings is still one region) that the
+whole shaft crosses, no sample of the patch
 is visible from anywhere in the cell and the block is dropped before its
 samples are expanded. The proof is exact and geometric (Low & Lastra's "total
 occlusion", without their probabilistic estimate: the probe only proposes the
@@ -41,14 +43,16 @@ import numpy as np
 @dataclass(frozen=True)
 class Occluders:
     """The planar region each triangle belongs to: the union of the coplanar triangles joined to it by
-    shared edges (a wall's face around its doorway, a floor), and the region's boundary edges.
+    shared edges or parts of edges (a wall's face around its doorway, a floor; a T-junction's triangles
+    too), and the region's boundary edges.
 
     Attributes
     ----------
     normal : (m, 3) float64, offset : (m,) float64, each triangle's plane n . x = offset
     region : (m,) int64, each triangle's region
     edge_start : (r + 1,) int64, each region's run of `edges`
-    edges : (e, 2, 3) float64, the regions' boundary edges: edges of exactly one of the region's triangles
+    edges : (e, 2, 3) float64, the regions' boundary edges: the pieces of the triangles' edges that no
+        coplanar triangle on the other side shares
     """
 
     normal: np.ndarray
@@ -61,24 +65,119 @@ class Occluders:
     def of(cls, mesh) -> "Occluders":
         f = mesh.faces
         m = len(f)
-        tri = mesh.vertices[f]
         normal = mesh.face_normals
-        offset = np.einsum("ij,ij->i", normal, tri[:, 0])
-        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        face = np.tile(np.arange(m), 3)
-        order = np.lexsort((edges[:, 1], edges[:, 0]))
-        e, fo = edges[order], face[order]
-        same = np.all(e[1:] == e[:-1], axis=1)
-        a, b = fo[:-1][same], fo[1:][same]
-        coplanar = np.einsum("ij,ij->i", normal[a], normal[b]) > 1 - 1e-9
-        coplanar &= np.abs(offset[a] - offset[b]) <= 1e-9 * max(mesh.diagonal, 1e-300)
-        region = _components(m, a[coplanar], b[coplanar])
-        # An edge bounds its region unless exactly two of the region's triangles share it.
-        rows, counts = np.unique(np.column_stack([region[face], edges]), axis=0, return_counts=True)
-        bound = rows[counts != 2]                               # sorted by region
-        edge_start = np.searchsorted(bound[:, 0], np.arange(int(region.max(initial=-1)) + 2))
-        ends = mesh.vertices[bound[:, 1:]]
-        return cls(normal, offset, region, edge_start, ends)
+        offset = np.einsum("ij,ij->i", normal, mesh.vertices[f[:, 0]])
+        scale = max(float(mesh.diagonal), 1e-300)
+        plane_rows = np.column_stack([np.round(normal / KEY_QUANTUM),
+                                      np.round(offset / (KEY_QUANTUM * scale))]).astype(np.int64)
+        plane, members = np.unique(plane_rows, axis=0, return_inverse=True, return_counts=True)[1:]
+        plane = plane.reshape(-1)
+        # A triangle alone in its plane is its own region, bounded by its own edges (most of a scanned
+        # surface); only the triangles that share a plane with others are cut into pieces and joined.
+        shared = np.flatnonzero(members[plane] > 1)
+        alone = np.flatnonzero(members[plane] == 1)
+        edge = _plane_line_edges(mesh.vertices, f[shared], normal[shared], plane[shared], scale)
+        a, b, piece_face, p0, p1 = _elementary_pieces(edge, KEY_QUANTUM * scale)
+        region = _components(m, shared[a], shared[b])
+        tri = mesh.vertices[f[alone]]
+        bound_face = np.concatenate([shared[piece_face], np.repeat(alone, 3)])
+        starts = np.concatenate([p0, tri.reshape(-1, 3)])
+        ends = np.concatenate([p1, tri[:, [1, 2, 0]].reshape(-1, 3)])
+        owner = region[bound_face]
+        order = np.argsort(owner, kind="stable")
+        edge_start = np.searchsorted(owner[order], np.arange(int(region.max(initial=-1)) + 2))
+        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1))
+
+
+# Planes and lines are keyed by their parameters rounded to these fractions of the diagonal (and of a unit
+# normal or direction): coplanar (collinear) parts of a modelled wall agree far closer; parts that round
+# apart are only not joined, which proves less and never wrongly.
+KEY_QUANTUM = 1e-9
+
+
+def _plane_line_edges(vertices, faces, normal, plane, scale):
+    """The triangles' 3k edges, each with its own line in its triangle's plane.
+
+    Parameters
+    ----------
+    faces : (k, 3) int, normal : (k, 3) float, plane : (k,) int, each triangle's plane label
+
+    Returns a dict of (3k,) arrays: ``face`` (0..k-1); ``key``, an int64 label shared by the edges on one
+    line in one plane; ``t0 < t1``, the edge's ends as parameters along the line's direction ``u`` (3k, 3);
+    ``start`` (3k, 3), the point at t0; ``side``, which side of the line (within the plane) the triangle lies
+    on (+1, -1; 0 for a sliver). Zero-length edges are left out.
+    """
+    k = len(faces)
+    ia = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    ib = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    ic = np.concatenate([faces[:, 2], faces[:, 0], faces[:, 1]])
+    face = np.tile(np.arange(k), 3)
+    pa, pb = vertices[ia], vertices[ib]
+    d = pb - pa
+    length = np.linalg.norm(d, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.nan_to_num(d / length[:, None])
+    # One direction per line: its largest component positive.
+    flip = np.take_along_axis(u, np.argmax(np.abs(u), axis=1)[:, None], axis=1)[:, 0] < 0
+    u[flip] *= -1
+    ta, tb = np.einsum("ij,ij->i", pa, u), np.einsum("ij,ij->i", pb, u)
+    foot = pa - ta[:, None] * u
+    key_rows = np.column_stack([plane[face], np.round(u / KEY_QUANTUM),
+                                np.round(foot / (KEY_QUANTUM * scale))]).astype(np.int64)
+    if len(key_rows):
+        first, key = np.unique(key_rows, axis=0, return_index=True, return_inverse=True)[1:]
+        key = key.reshape(-1)
+        # One direction for all the edges of a line, so that a point shared by two of them gets one parameter.
+        u = u[first][key]
+        ta, tb = np.einsum("ij,ij->i", pa, u), np.einsum("ij,ij->i", pb, u)
+    else:
+        key = face
+    side = np.sign(np.einsum("ij,ij->i", np.cross(u, vertices[ic] - pa), normal[face]))
+    t0, t1 = np.minimum(ta, tb), np.maximum(ta, tb)
+    start = np.where((ta <= tb)[:, None], pa, pb)
+    keep = length > 0                     # a sliver's edges (side 0) join nothing and stay its boundary
+    return {"face": face[keep], "key": key[keep], "t0": t0[keep], "t1": t1[keep], "u": u[keep],
+            "start": start[keep], "side": side[keep]}
+
+
+def _elementary_pieces(edge, tolerance):
+    """The edges on each line of each plane cut at every end of another, so that a T-junction's long edge
+    falls into as many pieces as the short edges beside it.
+
+    Returns ``a, b`` (k,): the triangle pairs that share a piece, one either side of it (to be joined); and
+    the boundary pieces, those not so shared (covered once, or by two triangles on the same side, or by three
+    or more): ``face`` (q,), the triangle whose edge it is, and ``p0, p1`` (q, 3), its ends.
+    """
+    key, t0, t1 = edge["key"], edge["t0"], edge["t1"]
+    n = len(key)
+    # The breakpoints of each line (its edges' ends, sorted, those within `tolerance` of the one before
+    # taken as the same) and each end's place among them.
+    bk, bt = np.concatenate([key, key]), np.concatenate([t0, t1])
+    order = np.lexsort((bt, bk))
+    fresh = np.ones(2 * n, dtype=bool)
+    fresh[1:] = (bk[order][1:] != bk[order][:-1]) | (np.diff(bt[order]) > tolerance)
+    place = np.empty(2 * n, dtype=np.int64)
+    place[order] = np.cumsum(fresh) - 1
+    point_t = bt[order][fresh]
+    first, last = place[:n], place[n:]
+    # Each edge covers the pieces first .. last - 1 (piece i runs from breakpoint i to i + 1 of its line).
+    count = last - first
+    owner = np.repeat(np.arange(n), count)
+    piece = np.repeat(first, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    order = np.argsort(piece, kind="stable")
+    owner, piece = owner[order], piece[order]
+    starts = np.flatnonzero(np.r_[True, piece[1:] != piece[:-1]]) if len(piece) else np.zeros(0, dtype=np.int64)
+    runs = np.diff(np.r_[starts, len(piece)])
+    pair = starts[runs == 2]
+    ea, eb = owner[pair], owner[pair + 1]
+    opposite = edge["side"][ea] * edge["side"][eb] < 0
+    shared = np.zeros(len(piece), dtype=bool)
+    shared[pair[opposite]] = shared[pair[opposite] + 1] = True
+    e, pc = owner[~shared], piece[~shared]
+    u, start, base = edge["u"][e], edge["start"][e], t0[e]
+    p0 = start + (point_t[pc] - base)[:, None] * u
+    p1 = start + (point_t[pc + 1] - base)[:, None] * u
+    return edge["face"][ea[opposite]], edge["face"][eb[opposite]], edge["face"][e], p0, p1
 
 
 def _components(n, a, b):

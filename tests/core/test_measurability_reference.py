@@ -167,3 +167,55 @@ def test_a_wall_of_many_coplanar_triangles_is_one_occluder():
     # so only the wall's face as one region proves blocks hidden.
     assert np.median(measurability.build_patches(samples.points, samples.normals, samples.weights).radius) > 0.5
     assert probed.stats["blocks_hidden"] > 200           # 409 of 1,800 probes (none with one quad an occluder)
+
+
+def brick_wall_rooms():
+    """Two 6 x 4 x 3 m rooms either side of a 0.2 m wall whose faces are laid like bricks: rows of 0.5 x 0.25 m
+    rectangles, each row shifted by half a brick, every rectangle with its own four corners. No two bricks
+    share a whole edge (each brick's long edges meet two bricks of the next row: T-junctions), and an opening
+    of 1 x 0.5 m is left out at the bottom of both faces."""
+    parts = []
+    for lo, hi, side in (((-6, -2, 0), (-0.1, 2, 3), -0.1), ((0.1, -2, 0), (6, 2, 3), 0.1)):
+        v, f = box(lo, hi, inward=True)
+        parts.append((v, f[~np.isclose(v[f].mean(axis=1)[:, 0], side)]))
+    for x, facing in ((-0.1, -1.0), (0.1, 1.0)):
+        for row in range(12):
+            z0, z1 = row * 0.25, (row + 1) * 0.25
+            cuts = np.r_[-2.0, np.arange(-2.0 + (0.25 if row % 2 else 0.5), 2.0, 0.5), 2.0]
+            if z1 <= 0.5:
+                cuts = np.union1d(cuts, [-0.5, 0.5])
+            for y0, y1 in zip(cuts[:-1], cuts[1:]):
+                if -0.5 <= y0 and y1 <= 0.5 and z1 <= 0.5:
+                    continue                                       # the opening
+                v = np.array([[x, y0, z0], [x, y1, z0], [x, y1, z1], [x, y0, z1]])
+                f = np.array([[0, 1, 2], [0, 2, 3]]) if facing > 0 else np.array([[0, 2, 1], [0, 3, 2]])
+                parts.append((v, f))
+    return TargetMesh.from_arrays(*merge(*parts), name="brick walls")
+
+
+def test_a_wall_of_bricks_meeting_at_t_junctions_is_one_occluder():
+    mesh = brick_wall_rooms()
+    occ = mesh.occluders
+    on_face = np.isclose(np.abs(mesh.vertices[mesh.faces].mean(axis=1)[:, 0]), 0.1)
+    for x in (-0.1, 0.1):
+        face = np.flatnonzero(on_face & np.isclose(mesh.vertices[mesh.faces].mean(axis=1)[:, 0], x))
+        assert len(np.unique(occ.region[face])) == 1
+        region = occ.region[face[0]]
+        edges = occ.edges[occ.edge_start[region]:occ.edge_start[region + 1]]
+        # Its boundary is the face's outline and the opening's, nothing inside: 4 + 3 + 3 + 3 + (0.5 + 1 + 0.5) m.
+        assert np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1).sum() == pytest.approx(15.0)
+        mid = edges.mean(axis=1)
+        outline = np.isclose(np.abs(mid[:, 1]), 2) | np.isclose(mid[:, 2], 0) | np.isclose(mid[:, 2], 3)
+        opening = (np.isclose(np.abs(mid[:, 1]), 0.5) & (mid[:, 2] <= 0.5)) | (np.isclose(mid[:, 2], 0.5)
+                                                                              & (np.abs(mid[:, 1]) <= 0.5))
+        assert (outline | opening).all()
+    sensor = preset("phase-shift-tls")
+    samples = sample_surface(mesh, 1500, seed=0)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 30, seed=0, caster=caster)
+    plain = compute(samples, cands, sensor, caster, mesh.epsilon)
+    probed = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    np.testing.assert_array_equal(probed.indices, plain.indices)
+    np.testing.assert_array_equal(probed.indptr, plain.indptr)
+    # A brick (0.5 x 0.25 m) is far smaller than a shaft, so only the face as one region proves blocks hidden.
+    assert probed.stats["blocks_hidden"] > 200
