@@ -9,7 +9,7 @@ without locating the hit. Backends:
 
 - ``NumpyRayCaster`` brute force (Moeller-Trumbore over all faces, chunked);
   exact reference for small meshes and core tests.
-- ``EmbreeRayCaster`` through trimesh + embreex when installed.
+- ``EmbreeRayCaster`` through embreex when installed (trimesh's way of scaling).
 - Blender's ``mathutils.bvhtree.BVHTree`` lives in ``addon/raycast_bvh.py``.
 
 `segments_free` implements the contract's visibility test on top of any caster.
@@ -133,18 +133,17 @@ def embree_status():
     return _EMBREE
 
 
-# Rays a thread's `blocked` query takes at a time: large enough that the call's overhead vanishes.
+# Rays a thread's Embree query takes at a time: large enough that the call's overhead vanishes.
 EMBREE_CHUNK = 65_536
 
 
 class EmbreeRayCaster:
-    """Embree ray caster through trimesh's embreex binding (float32 geometry).
+    """Embree ray caster through the embreex binding (float32 geometry).
 
-    ``first_hit`` goes through trimesh (its hit points are recomputed in float64);
-    ``blocked`` asks embreex directly for hits closer than each ray's limit, on a
-    scene moved and scaled as trimesh's is (the box's corner at 0, its size 100)
-    so that float32 keeps 1e-7 of the box, in chunks on all cores (embreex lets
-    go of the GIL while it traces).
+    The scene is moved and scaled as trimesh does it (the box's corner at 0, its
+    longest side 100) so that float32 keeps about 1e-7 of the box; rays go in
+    chunks to all cores (embreex lets go of the GIL while it traces), each bounded
+    by its own limit so that traversal stops there.
     """
 
     name = "embree"
@@ -153,13 +152,9 @@ class EmbreeRayCaster:
         ok, message = embree_status()
         if not ok:
             raise PlanInputError(message)
-        import trimesh
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
         vertices = np.asarray(vertices, dtype=np.float64)
-        self._mesh = trimesh.Trimesh(vertices, np.asarray(faces), process=False)
-        self._rays = RayMeshIntersector(self._mesh)
         self._origin = vertices.min(axis=0) if len(vertices) else np.zeros(3)
         size = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
         self._scale = 100.0 / size if size > 0 else 1.0
@@ -168,43 +163,46 @@ class EmbreeRayCaster:
         TriangleMesh(self._scene, scaled[np.asarray(faces)])
         self._threads = None
 
-    def blocked(self, origins, directions, max_distance):
-        """Whether each ray hits a face closer than its limit: ``(n,) bool``."""
+    def _run(self, origins, directions, max_distance, trace):
+        """`trace(o, d, limit)` on the scaled float32 rays, chunk by chunk on the thread pool; the chunks'
+        results concatenated (each a tuple of arrays, or one array)."""
         n = len(origins)
-        if n == 0:
-            return np.zeros(0, dtype=bool)
         o = ((np.asarray(origins, dtype=np.float64) - self._origin) * self._scale).astype(np.float32)
-        d = np.asarray(directions, dtype=np.float32)
+        d = np.asarray(directions, dtype=np.float64)
+        d = (d / np.linalg.norm(d, axis=1)[:, None]).astype(np.float32)
         limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (n,)) * self._scale
         limit = np.minimum(limit, 3.0e38).astype(np.float32)
         chunks = [slice(s, s + EMBREE_CHUNK) for s in range(0, n, EMBREE_CHUNK)]
-
-        def trace(part):
-            return self._scene.run(o[part], d[part], dists=limit[part]) != -1
-
-        if len(chunks) == 1:
-            return trace(chunks[0])
+        if len(chunks) <= 1:
+            return trace(o, d, limit)
         if self._threads is None:
             from concurrent.futures import ThreadPoolExecutor
             self._threads = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)))
-        return np.concatenate(list(self._threads.map(trace, chunks)))
+        parts = list(self._threads.map(lambda c: trace(o[c], d[c], limit[c]), chunks))
+        if isinstance(parts[0], tuple):
+            return tuple(np.concatenate(x) for x in zip(*parts))
+        return np.concatenate(parts)
 
     def first_hit(self, origins, directions, max_distance):
         """Returns ``distance (n,)`` (inf = no hit) and ``face (n,)`` (-1 = none)."""
-        origins = np.asarray(origins, dtype=np.float64)
-        directions = np.asarray(directions, dtype=np.float64)
-        max_distance = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (len(origins),))
-        dist = np.full(len(origins), np.inf)
-        face = np.full(len(origins), -1, dtype=np.int64)
         if len(origins) == 0:
-            return dist, face
-        tri, ray, loc = self._rays.intersects_id(origins, directions, multiple_hits=False, return_locations=True)
-        if len(ray):
-            t = np.einsum("ij,ij->i", loc - origins[ray], directions[ray])
-            within = t <= max_distance[ray]
-            dist[ray[within]] = t[within]
-            face[ray[within]] = tri[within]
+            return np.full(0, np.inf), np.full(0, -1, dtype=np.int64)
+
+        def trace(o, d, limit):
+            hit = self._scene.run(o, d, dists=limit, output=1)
+            return hit["tfar"], hit["primID"]
+
+        tfar, face = self._run(origins, directions, max_distance, trace)
+        face = face.astype(np.int64)
+        dist = np.where(face >= 0, tfar.astype(np.float64) / self._scale, np.inf)
         return dist, face
+
+    def blocked(self, origins, directions, max_distance):
+        """Whether each ray hits a face closer than its limit: ``(n,) bool``."""
+        if len(origins) == 0:
+            return np.zeros(0, dtype=bool)
+        return self._run(origins, directions, max_distance,
+                         lambda o, d, limit: self._scene.run(o, d, dists=limit) != -1)
 
 
 def make_caster(backend: str, vertices, faces, bvh_factory=None):
