@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import candidates as candidates_mod
-from . import measurability, registration, sampling
+from . import measurability, occlusion, registration, sampling
 from .covering import exact as exact_mod
 from .covering import local_search
 from .errors import PlanTooLarge
@@ -102,6 +102,11 @@ PATCH_BYTES = 24             # Patches kept: the order and the per-patch spheres
 # included); measured 40 MB (traced), 60 MB resident.
 MEASURE_LOOP_BYTES = 80 * MB
 LOOP_PAIR_BYTES = 8          # the pairs found so far: a row and a column, int32 each
+# occlusion.BlockProofs: an int8 state per (position, patch) and per (position, octant of a patch), each at
+# most MAX_BLOCK_STATES; positions taken as v, patches as s / 8 and octants as s / 2 (more than build_patches
+# and split_patches make).
+BLOCK_STATE_PATCH_SHARE = 1 / 8
+BLOCK_STATE_OCTANT_SHARE = 1 / 2
 # Assembling the matrix: the lists and their concatenation (8 + 8), from_pairs' int64 keys and their
 # temporaries (8 + 8) and the int32 result (4).
 ASSEMBLY_PAIR_BYTES = 36
@@ -241,9 +246,11 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
     out["candidates"] = kept_samples + cand + shape.cast_bytes
 
     kept = kept_samples + kept_views + PATCH_BYTES * s
+    states = min(BLOCK_STATE_PATCH_SHARE * v * s, occlusion.MAX_BLOCK_STATES) \
+        + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES)
     out["measurability"] = kept_samples + kept_views + max(
         PATCH_BUILD_BYTES * s,
-        PATCH_BYTES * s + MEASURE_LOOP_BYTES + shape.cast_bytes + LOOP_PAIR_BYTES * nnz,
+        PATCH_BYTES * s + MEASURE_LOOP_BYTES + shape.cast_bytes + LOOP_PAIR_BYTES * nnz + states,
         PATCH_BYTES * s + ASSEMBLY_PAIR_BYTES * nnz)
 
     matrix = MATRIX_PAIR_BYTES * nnz + MATRIX_COLUMN_BYTES * v

@@ -10,8 +10,11 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
 1b. With the mesh given: each distinct (position, patch) block that survives
    gets one probe ray to the patch centre; a block behind the planar polygon
    the probe hits, crossed by the whole shaft, is dropped (core/occlusion.py:
-   an exact proof). Probing stops when fewer than one probe in
-   PROBE_PAYS_PER proves anything after PROBE_TRIAL of them.
+   an exact proof). A block whose probe is blocked without a proof has its
+   patch split into octants, each probed and proven in turn (Figure 4's
+   recursion, one level); its pairs in hidden octants are dropped before the
+   exact tests. Probing stops when it saves fewer than PROBE_SAVES rays a
+   probe (occlusion.BlockProofs).
 2. Exact tests on the (view, sample) pairs of surviving patches, in chunks:
    range, field of view, incidence (and, for triangulation, from the camera),
    density. `pair_constraints` is the one implementation of the contract's
@@ -46,10 +49,9 @@ from .sparse import SparseBoolMatrix
 from .triangle_tree import TriangleTree
 
 
-# Occlusion probes (core/occlusion.py): after PROBE_TRIAL of them, they go on only while at least one in
-# PROBE_PAYS_PER proves its block hidden: a proof saves a patch's rays (~32), a probe costs one.
-PROBE_TRIAL = 20_000
-PROBE_PAYS_PER = 16
+# The occlusion proofs split patches into octants when patches hold at least this many samples (median): on a
+# surface an octant keeps about a quarter of them, enough that a proof saves more rays than its probe costs.
+SPLIT_PATCHES_OF = 12
 
 
 def _dot(a, b):
@@ -124,6 +126,8 @@ class Patches:
     radius: np.ndarray
     normal: np.ndarray
     cone: np.ndarray
+    lo: np.ndarray | None = None        # (3,) the voxel grid's corner and edge, for nested sub-patches
+    edge: float = 0.0
 
 
 def build_patches(points, normals, weights=None, target_size: int = 32) -> Patches:
@@ -150,7 +154,30 @@ def build_patches(points, normals, weights=None, target_size: int = 32) -> Patch
     cos = np.clip(_dot(nrm, normal[patch_of]), -1.0, 1.0)
     cone = np.maximum.reduceat(np.arccos(cos), start)
     cone[length < 1e-9] = math.pi
-    return Patches(order, start, size, centre, radius, normal, cone)
+    return Patches(order, start, size, centre, radius, normal, cone, lo, edge)
+
+
+def split_patches(points, patches: Patches) -> occlusion.SubPatches:
+    """Each patch cut into the (up to 8) octants of its voxel: the next level of Figure 4's patch tree.
+
+    The octant of a sample comes from the same (points - lo) / edge its patch's voxel came from, so every
+    sub-patch lies in exactly one patch; sub-patches are numbered in their patch's order.
+    """
+    x = (points - patches.lo) / patches.edge
+    octant = np.minimum((x - np.floor(x) >= 0.5).astype(np.int64), 1) @ np.array([1, 2, 4])
+    patch_of = np.empty(len(points), dtype=np.int64)
+    patch_of[patches.order] = np.repeat(np.arange(len(patches.start)), patches.size)
+    key = patch_of * 8 + octant
+    order = np.argsort(key, kind="stable")
+    keys, start, size = np.unique(key[order], return_index=True, return_counts=True)
+    pts = points[order]
+    centre = np.add.reduceat(pts, start, axis=0) / size[:, None]
+    radius = np.maximum.reduceat(np.linalg.norm(pts - np.repeat(centre, size, axis=0), axis=1), start)
+    parent = keys // 8
+    of_sample = np.empty(len(points), dtype=np.int64)
+    of_sample[order] = np.repeat(np.arange(len(start)), size)
+    return occlusion.SubPatches(centre, radius, size, of_sample,
+                                np.searchsorted(parent, np.arange(len(patches.start) + 1)))
 
 
 def _angle(x, y):
@@ -292,10 +319,12 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
-    occluders = mesh.occluders if mesh is not None else None
-    # Per (position, patch): 0 not probed yet, 1 proven hidden, 2 not proven (left to the rays).
-    block_state = np.zeros((len(positions), P), dtype=np.int8) if occluders is not None else None
+    shared_positions = len(positions) < v        # rolls of one position: their laser rays are shared
     cell_radius = float(sensor.baseline) if sensor.type == "triangulation" else 0.0
+    prover = None
+    if mesh is not None and len(positions) * P <= occlusion.MAX_BLOCK_STATES:
+        sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
+        prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps)
     block = max(1, block_entries // max(P, 1))
     stats = dict(samples=s, candidates=v, patches=P, pairs_total=s * v, pairs_after_culling=0,
                  pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,
@@ -323,24 +352,13 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         vi, pi = np.nonzero(keep)
         vi += v0
         stats["seconds_culling"] += time.perf_counter() - t
-        if block_state is not None and stats["probes_cast"] >= PROBE_TRIAL and \
-                stats["blocks_hidden"] * PROBE_PAYS_PER < stats["probes_cast"]:
-            block_state = None          # probes that seldom prove anything cost more rays than they save
-        if block_state is not None and len(vi):
+        split = None
+        if prover is not None and len(vi):
             t = time.perf_counter()
-            pos = position_id[vi]
-            fresh = block_state[pos, pi] == 0
-            if fresh.any():
-                key = np.unique(pos[fresh] * P + pi[fresh])
-                bp, bq = key // P, key % P
-                hidden = occlusion.hidden_blocks(occluders, caster, positions[bp], np.full(len(key), cell_radius),
-                                                 patches.centre[bq], patches.radius[bq], eps)
-                block_state[bp, bq] = np.where(hidden, 1, 2)
-                stats["probes_cast"] += len(key)
-                stats["blocks_hidden"] += int(hidden.sum())
-            behind = block_state[pos, pi] == 1
+            behind = prover.hidden(position_id[vi], pi)
             stats["pairs_hidden"] += int(patches.size[pi[behind]].sum())
             vi, pi = vi[~behind], pi[~behind]
+            split = prover.split(position_id[vi], pi) if prover.sub is not None else None
             stats["seconds_occlusion"] += time.perf_counter() - t
         if proofs and len(vi):
             t = time.perf_counter()
@@ -368,6 +386,11 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             view = np.repeat(vi[first:last], sz)
             row = patches.order[np.repeat(patches.start[pi[first:last]], sz) + offsets]
             ok = pair_constraints(sensor, p[row], n[row], o[view], a[view], u[view], margin)
+            if split is not None and split[first:last].any():
+                in_split = np.repeat(split[first:last], sz)
+                in_split[in_split] = prover.sub_hidden(position_id[view[in_split]], row[in_split])
+                stats["pairs_hidden"] += int((ok & in_split).sum())
+                ok &= ~in_split
             view, row = view[ok], row[ok]
             proven = None
             if proofs:
@@ -376,7 +399,10 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
-            free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven)
+            if shared_positions:
+                free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven)
+            else:
+                free = _rays_free(caster, eps, stats, o[view], p[row], proven)
             if two_emitters:
                 view, row = view[free], row[free]
                 cam = camera_positions(sensor, o[view], a[view], u[view])
@@ -397,6 +423,9 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                 progress(done / v, f"{int(done)}/{v} views")
         if progress is not None:
             progress(v1 / v, f"{v1}/{v} views")
+    if prover is not None:
+        stats.update(probes_cast=prover.probes + prover.sub_probes, blocks_hidden=prover.blocks_hidden,
+                     sub_probes_cast=prover.sub_probes, sub_blocks_hidden=prover.sub_blocks_hidden)
     stats["rays_cast"] += stats["probes_cast"]
     rows = np.concatenate(rows_out) if rows_out else np.zeros(0, dtype=np.int64)
     cols = np.concatenate(cols_out) if cols_out else np.zeros(0, dtype=np.int64)

@@ -222,23 +222,31 @@ def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
 
 
 def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, radius, eps):
-    """(n,) bool: the block from the cell sphere (origin, cell_radius) to the patch sphere (centre, radius)
-    is proven hidden behind the polygon its probe ray hits first (see the module docstring).
+    """Whether the block from the cell sphere (origin, cell_radius) to the patch sphere (centre, radius) is
+    proven hidden behind the polygon its probe ray hits first (see the module docstring).
 
     Parameters
     ----------
     origin, centre : (n, 3) float64; cell_radius, radius : (n,) float64; eps : the contract's epsilon
+
+    Returns
+    -------
+    hidden : (n,) bool
+    blocked : (n,) bool, the probe hit something before the patch's centre (hidden or not: it suggests
+        occlusion, which smaller patches may prove)
     """
     axis = centre - origin
     length = np.linalg.norm(axis, axis=1)
     out = np.zeros(len(origin), dtype=bool)
+    blocked = np.zeros(len(origin), dtype=bool)
     todo = length > cell_radius + radius
     if not todo.any():
-        return out
+        return out, blocked
     idx = np.flatnonzero(todo)
     unit = axis[idx] / length[idx, None]
     dist, face = caster.first_hit(origin[idx], unit, length[idx])
     hit = face >= 0
+    blocked[idx[hit]] = True
     idx, dist, face, unit = idx[hit], dist[hit], face[hit], unit[hit]
     n, d = occluders.normal[face], occluders.offset[face]
     s1 = np.einsum("ij,ij->i", n, origin[idx]) - d
@@ -250,8 +258,109 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     slack = (r1 + r2) / length[idx]
     lam = np.clip(along + np.where(r2 >= r1, slack, -slack), 0.0, 1.0)
     shaft = (1 - lam) * r1 + lam * r2
-    crossing = origin[idx] + dist[:, None] * unit
-    with np.errstate(divide="ignore", invalid="ignore"):
-        fits = region_margin(occluders, crossing, face) >= shaft / cos_t
-    out[idx] = apart & (cos_t > 0) & fits
-    return out
+    # The boundary distances only where the cheap tests leave a proof possible: they cost the most.
+    maybe = np.flatnonzero(apart & (cos_t > 0))
+    crossing = origin[idx[maybe]] + dist[maybe, None] * unit[maybe]
+    out[idx[maybe]] = region_margin(occluders, crossing, face[maybe]) >= shaft[maybe] / cos_t[maybe]
+    return out, blocked
+
+
+@dataclass(frozen=True)
+class SubPatches:
+    """The level of the patch tree below the patches (measurability.split_patches).
+
+    Attributes
+    ----------
+    centre : (k, 3) float64, radius : (k,) float64, size : (k,) int64, the sub-patches' spheres and samples
+    of_sample : (s,) int64, each sample's sub-patch
+    child_start : (P + 1,) int64, each patch's run of sub-patches
+    """
+
+    centre: np.ndarray
+    radius: np.ndarray
+    size: np.ndarray
+    of_sample: np.ndarray
+    child_start: np.ndarray
+
+
+# Probes go on only while the samples behind the blocks they proved hidden are at least PROBE_SAVES per
+# probe cast (a probe is one ray, a hidden sample at least one ray saved), judged after PROBE_TRIAL probes.
+PROBE_TRIAL = 20_000
+PROBE_SAVES = 2
+# Blocks are probed only while positions x patches int8 states stay within this, and the octants only while
+# positions x octants do.
+MAX_BLOCK_STATES = 64_000_000
+
+
+class BlockProofs:
+    """Which (position, patch) blocks are proven hidden, the patches split once where that is unknown.
+
+    Low & Lastra's recursion (Figure 4) on the occlusion test: a block whose probe is blocked but that is
+    not proven hidden (its shaft is wider than the occluder's face around the probe) has the patch, the
+    larger of cell and patch, split into its octants, and each (position, sub-patch) block gets its own probe
+    and proof. What is still unknown below that is left to the per-pair rays, never assumed.
+
+    States of a block: 0 not probed, 1 proven hidden, 2 not proven, 3 not proven, sub-patches probed.
+
+    Parameters
+    ----------
+    positions : (c, 3) float64, the cells (a candidate position each); cell_radius : float
+    patches : measurability.Patches; sub : SubPatches or None
+    """
+
+    def __init__(self, occluders, caster, positions, cell_radius, patches, sub, eps):
+        self.occluders, self.caster, self.positions, self.eps = occluders, caster, positions, eps
+        self.cell_radius, self.patches = cell_radius, patches
+        self.state = np.zeros((len(positions), len(patches.start)), dtype=np.int8)
+        self.sub = sub if sub is not None and len(positions) * len(sub.size) <= MAX_BLOCK_STATES else None
+        self.sub_state = np.zeros((len(positions), len(sub.size)), dtype=np.int8) if self.sub is not None \
+            else None
+        self.probes = self.blocks_hidden = self.sub_probes = self.sub_blocks_hidden = self.samples_behind = 0
+        self.active = True
+
+    def _probe(self, bp, centre, radius):
+        hidden, blocked = hidden_blocks(self.occluders, self.caster, self.positions[bp],
+                                        np.full(len(bp), self.cell_radius), centre, radius, self.eps)
+        return hidden, blocked
+
+    def hidden(self, pos, q):
+        """(n,) bool: block (pos[i], q[i]) proven hidden; probes the blocks not probed yet (and, where a
+        probe is blocked without a proof, the block's sub-patches)."""
+        if not self.active:
+            return self.state[pos, q] == 1
+        fresh = self.state[pos, q] == 0
+        if fresh.any():
+            key = np.unique(pos[fresh] * len(self.patches.start) + q[fresh])
+            bp, bq = np.divmod(key, len(self.patches.start))
+            hidden, blocked = self._probe(bp, self.patches.centre[bq], self.patches.radius[bq])
+            split = blocked & ~hidden & (self.sub is not None)
+            self.state[bp, bq] = np.where(hidden, 1, np.where(split, 3, 2))
+            self.probes += len(key)
+            self.blocks_hidden += int(hidden.sum())
+            self.samples_behind += int(self.patches.size[bq[hidden]].sum())
+            if split.any():
+                self._probe_sub_patches(bp[split], bq[split])
+            if self.probes + self.sub_probes >= PROBE_TRIAL and \
+                    self.samples_behind < PROBE_SAVES * (self.probes + self.sub_probes):
+                self.active = False     # probes that seldom prove anything cost more rays than they save
+        return self.state[pos, q] == 1
+
+    def _probe_sub_patches(self, bp, bq):
+        lo, hi = self.sub.child_start[bq], self.sub.child_start[bq + 1]
+        count = hi - lo
+        cp = np.repeat(bp, count)
+        cq = np.repeat(lo, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        hidden, _ = self._probe(cp, self.sub.centre[cq], self.sub.radius[cq])
+        self.sub_state[cp, cq] = np.where(hidden, 1, 2)
+        self.sub_probes += len(cq)
+        self.sub_blocks_hidden += int(hidden.sum())
+        self.samples_behind += int(self.sub.size[cq[hidden]].sum())
+
+    def split(self, pos, q):
+        """(n,) bool: block (pos[i], q[i]) had its sub-patches probed."""
+        return self.state[pos, q] == 3
+
+    def sub_hidden(self, pos, sample):
+        """(n,) bool: the sub-patch of `sample` is proven hidden from position `pos` (for pairs whose block
+        was split)."""
+        return self.sub_state[pos, self.sub.of_sample[sample]] == 1

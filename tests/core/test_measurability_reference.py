@@ -219,3 +219,22 @@ def test_a_wall_of_bricks_meeting_at_t_junctions_is_one_occluder():
     np.testing.assert_array_equal(probed.indptr, plain.indptr)
     # A brick (0.5 x 0.25 m) is far smaller than a shaft, so only the face as one region proves blocks hidden.
     assert probed.stats["blocks_hidden"] > 200
+
+
+def test_blocks_not_proven_hidden_are_split_and_their_octants_proven(monkeypatch):
+    """Figure 4's recursion: where a block's probe is blocked but its shaft is too wide for a proof, the
+    patch's octants are probed; the matrix stays the per-pair one, with fewer rays than without the split."""
+    mesh = brick_wall_rooms()
+    sensor = preset("phase-shift-tls")
+    samples = sample_surface(mesh, 1500, seed=0)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 30, seed=0, caster=caster)
+    split = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    monkeypatch.setattr(measurability, "SPLIT_PATCHES_OF", 10 ** 9)
+    whole = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    np.testing.assert_array_equal(split.indices, whole.indices)
+    np.testing.assert_array_equal(split.indptr, whole.indptr)
+    assert whole.stats["sub_probes_cast"] == 0
+    assert split.stats["sub_blocks_hidden"] > 100
+    assert split.stats["pairs_hidden"] > whole.stats["pairs_hidden"]
+    assert split.stats["rays_cast"] < whole.stats["rays_cast"]       # probes included
