@@ -26,6 +26,7 @@ class CoverResult:
     lower_bound : float or None, a proven lower bound on the optimal cost (best, exact)
     optimal : bool, whether the cost is proven optimal
     graph : dict, what building the candidates' registration graph took (RegistrationGraph.stats)
+    replan_rounds : int, nbv's re-planning rounds run (0 for the other solvers)
     """
 
     selected: list = field(default_factory=list)
@@ -39,6 +40,7 @@ class CoverResult:
     lower_bound: float | None = None
     optimal: bool = False
     graph: dict = field(default_factory=dict)
+    replan_rounds: int = 0
 
 
 def check_target(target) -> float:

@@ -46,7 +46,7 @@ def solve(method: str, matrix: SparseBoolMatrix, weights, target_coverage=1.0, t
                                    graph=graph)
     if method == "nbv":
         return nbv(matrix, weights, densities, target_coverage, threshold, progress, should_cancel, costs,
-                   time_limit=time_limit, graph=graph, required_density=required_density)
+                   time_limit=time_limit, graph=graph, required_density=required_density, seed=seed)
     time_limit = check_time_limit(10.0 if time_limit is None else time_limit)
     problem = _Problem(method, matrix, weights, check_target(target_coverage), check_threshold(threshold),
                        costs, time_limit, seed, progress, should_cancel, graph)

@@ -177,7 +177,8 @@ def brute_h(m, densities, weights, q, D):
 @pytest.mark.parametrize("D", [None, 150.0, 1000.0])
 def test_each_step_maximises_h_among_registrable_views(seed, D):
     m, densities, weights = random_instance(seed)
-    result = nbv(m, weights, densities, 1.0, 0.05, required_density=D, prune=False, time_limit=60)
+    result = nbv(m, weights, densities, 1.0, 0.05, required_density=D, prune=False, time_limit=60,
+                 replan_rounds=0)
     assert result.target_met
     floor = float(densities.min())
     req = floor if D is None else D
@@ -207,7 +208,7 @@ def test_without_a_density_requirement_nbv_is_coverage_driven():
     """D at the floor: h(v) is D times the uncovered area v measures, so the loop is registration-greedy's."""
     for seed in range(6):
         m, densities, weights = random_instance(seed)
-        a = nbv(m, weights, densities, 1.0, 0.05, prune=False, time_limit=60)
+        a = nbv(m, weights, densities, 1.0, 0.05, prune=False, time_limit=60, replan_rounds=0)
         b = registration_greedy(m, weights, 1.0, 0.05)
         assert a.selected == b.selected and a.bridges == b.bridges and a.gains == b.gains
 
@@ -243,8 +244,8 @@ def test_bridge_from_registration_greedy():
 def test_superseded_views_are_dropped_keeping_coverage_and_order():
     for seed in range(6):
         m, densities, weights = random_instance(seed, rows=120, cols=60, fill=0.15)
-        full = nbv(m, weights, densities, 1.0, 0.05, prune=False, time_limit=60)
-        kept = nbv(m, weights, densities, 1.0, 0.05, time_limit=60)
+        full = nbv(m, weights, densities, 1.0, 0.05, prune=False, time_limit=60, replan_rounds=0)
+        kept = nbv(m, weights, densities, 1.0, 0.05, time_limit=60, replan_rounds=0)
         assert kept.selected[0] == full.selected[0]
         assert [j for j in full.selected if j in kept.selected] == kept.selected
         dense = m.to_dense()
@@ -324,3 +325,26 @@ def test_time_limit_stops_a_bridge_search(monkeypatch):
     result = nbv(m, np.ones(9), np.full(m.nnz, 100.0, np.float32), threshold=0.5, time_limit=0.5)
     assert result.selected == [0, 1] and not result.target_met
     assert result.message.startswith("time limit of 0.5 s reached after 2 views, 75.00% of the coverable area")
+
+
+def test_replanning_rounds_need_no_more_views_and_keep_the_session_valid():
+    """Re-planning from seeded parts of the session: never more views than the plain session, fewer on some of
+    these instances, every view after the first registering with an earlier one, the target met, the same
+    plan from the same seed."""
+    fewer = 0
+    for seed in range(8):
+        m, densities, weights = random_instance(seed, rows=160, cols=70, fill=0.12)
+        plain = nbv(m, weights, densities, 1.0, 0.05, time_limit=60, replan_rounds=0)
+        replanned = nbv(m, weights, densities, 1.0, 0.05, time_limit=60, seed=3)
+        assert replanned.target_met and replanned.replan_rounds > 0
+        assert len(replanned.selected) <= len(plain.selected)
+        fewer += len(replanned.selected) < len(plain.selected)
+        measured = m.to_dense()
+        assert (measured[:, replanned.selected].any(axis=1) == measured.any(axis=1)).all()
+        shared = measured.T.astype(int) @ measured.astype(int)
+        register = shared / measured.sum(axis=0).max() >= 0.05
+        for k in range(1, len(replanned.selected)):
+            assert register[replanned.selected[k], replanned.selected[:k]].any()
+        again = nbv(m, weights, densities, 1.0, 0.05, time_limit=60, seed=3)
+        assert again.selected == replanned.selected
+    assert fewer >= 2
