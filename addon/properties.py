@@ -31,7 +31,7 @@ PRESET_ITEMS = [("CUSTOM", "Custom", "Parameters set by hand")] + [
 BACKEND_ITEMS = [("DEFAULT", "Preferences", "The backend chosen in the add-on preferences"),
                  ("auto", "Auto", "Embree when installed, else Blender's BVH tree"),
                  ("bvh", "BVH tree", "Blender's mathutils BVH tree"),
-                 ("embree", "Embree", "Intel Embree through trimesh (must be installed)")]
+                 ("embree", "Embree", "Intel Embree through embreex (must be installed)")]
 SOLVER_ITEMS = [(s, {"nbv": "Next Best View"}.get(s, s.replace("-", " ").title()), d) for s, d in zip(SOLVERS, (
     "Scott's greedy search (largest new area per cost)",
     "Greedy; each next view registers with a chosen one (Scott's constrained search)",

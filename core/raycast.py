@@ -9,7 +9,7 @@ without locating the hit. Backends:
 
 - ``NumpyRayCaster`` brute force (Moeller-Trumbore over all faces, chunked);
   exact reference for small meshes and core tests.
-- ``EmbreeRayCaster`` through embreex when installed (trimesh's way of scaling).
+- ``EmbreeRayCaster`` through embreex when installed.
 - Blender's ``mathutils.bvhtree.BVHTree`` lives in ``addon/raycast_bvh.py``.
 
 `segments_free` implements the contract's visibility test on top of any caster.
@@ -121,15 +121,15 @@ _EMBREE = None
 
 
 def embree_status():
-    """(available, message): whether trimesh with embreex can be used; detected once."""
+    """(available, message): whether embreex can be used; detected once."""
     global _EMBREE
     if _EMBREE is None:
         try:
-            import embreex  # noqa: F401
-            from trimesh.ray import ray_pyembree  # noqa: F401
-            _EMBREE = (True, "Embree (trimesh + embreex)")
+            from embreex import rtcore_scene  # noqa: F401
+            from embreex.mesh_construction import TriangleMesh  # noqa: F401
+            _EMBREE = (True, "Embree (embreex)")
         except Exception as exc:  # ImportError, or a broken binary
-            _EMBREE = (False, f"Embree backend needs the packages trimesh and embreex ({exc.__class__.__name__}: {exc})")
+            _EMBREE = (False, f"Embree backend needs the package embreex ({exc.__class__.__name__}: {exc})")
     return _EMBREE
 
 

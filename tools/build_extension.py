@@ -7,7 +7,7 @@ Writes into the output folder:
 - scan_planner-<version>.zip: the extension alone, for any platform (Embree and HiGHS only when the user installs
   them into Blender's Python; otherwise the BVH tree and `best`);
 - scan_planner-<version>-<platform>.zip for linux_x64, windows_x64, macos_arm64 and macos_x64 (`--split-platforms`),
-  each bundling the wheels of the optional accelerators (requirements.txt's pins of trimesh, embreex, highspy)
+  each bundling the wheels of the optional accelerators (requirements.txt's pins of embreex and highspy)
   published for Blender's Python on that platform; Blender installs them when the extension is enabled.
 
 The wheels are downloaded from PyPI into the wheel folder (kept as a cache: a wheel already there is not
@@ -34,7 +34,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BLENDER_PYTHON = "3.11"
 # The optional accelerators the extension detects (core/raycast.embree_status, core/covering/exact.highs_status);
 # numpy, which they need, is Blender's own.
-BUNDLED = ("trimesh", "embreex", "highspy")
+BUNDLED = ("embreex", "highspy")
 # Blender's platform names and the pip platform tag of each (pip also accepts older tags of the same kind):
 # Blender 4.2+ needs glibc 2.28 on Linux and macOS 11.2 on both Mac architectures.
 PLATFORMS = {"linux-x64": "manylinux_2_28_x86_64", "windows-x64": "win_amd64",

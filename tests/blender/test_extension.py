@@ -27,13 +27,13 @@ from test_manifest import BLENDER_EXT
 BUILD_SCRIPT = os.path.join(ROOT, "tools", "build_extension.py")
 # The download cache make extension uses too (gitignored): the wheels are fetched from PyPI once.
 WHEEL_CACHE = os.path.join(ROOT, "build", "wheels")
-ACCELERATOR_MODULES = ("embreex", "highspy", "trimesh")
+ACCELERATOR_MODULES = ("embreex", "highspy")
 # Each platform's wheel tags: (start, end) of every compressed tag.
 PLATFORM_TAGS = {"linux-x64": ("manylinux_", "_x86_64"), "windows-x64": ("win_", "amd64"),
                  "macos-arm64": ("macosx_", "_arm64"), "macos-x64": ("macosx_", "_x86_64")}
 # What PyPI publishes for CPython 3.11 at requirements.txt's pins: embreex 4.4.0.post1 has no macOS wheel.
-EXPECTED_WHEELS = {"linux-x64": {"trimesh", "embreex", "highspy"}, "windows-x64": {"trimesh", "embreex", "highspy"},
-                   "macos-arm64": {"trimesh", "highspy"}, "macos-x64": {"trimesh", "highspy"}}
+EXPECTED_WHEELS = {"linux-x64": {"embreex", "highspy"}, "windows-x64": {"embreex", "highspy"},
+                   "macos-arm64": {"highspy"}, "macos-x64": {"highspy"}}
 
 
 def build_module():
@@ -229,7 +229,7 @@ def test_the_linux_zip_plans_with_embree_and_exact_in_a_bpy_only_python(built, b
     facts = install_and_plan(bpy_only_python, zips["linux-x64"], tmp_path, "exact:0.2", "exact:0")
     assert facts["before"] == {m: False for m in ACCELERATOR_MODULES}
     assert facts["preferences"] == [
-        [f"Embree (trimesh + embreex): embreex {pins['embreex']} from this extension's wheels", "CHECKMARK"],
+        [f"Embree (embreex): embreex {pins['embreex']} from this extension's wheels", "CHECKMARK"],
         [f"HiGHS (highspy): highspy {pins['highspy']} from this extension's wheels", "CHECKMARK"]]
     for module in ACCELERATOR_MODULES:
         assert facts["found"][module].startswith(os.path.join(facts["wheels_site"], "lib", "python3.11", ""))
@@ -250,7 +250,7 @@ def test_the_plain_zip_plans_on_the_bvh_tree_without_the_wheels(built, bpy_only_
     assert facts["before"] == {m: False for m in ACCELERATOR_MODULES}
     assert facts["found"] == {}
     (embree, embree_icon), (highs, highs_icon) = facts["preferences"]
-    assert embree.startswith("Embree backend needs the packages trimesh and embreex (ModuleNotFoundError")
+    assert embree.startswith("Embree backend needs the package embreex (ModuleNotFoundError")
     assert highs.startswith("the exact solver needs the package highspy (ModuleNotFoundError")
     assert embree_icon == highs_icon == "INFO"
     best = facts["plans"]["best:0.2"]
