@@ -25,6 +25,7 @@ candidates, core.candidates.generate(method, mesh, sensor, count, seed=0, caster
 core/sensors.py):
 
 - bunny-2000    ../shared/data/meshes/stanford_bunny.obj, desktop-triangulation, normal-offset: 2,000 x 2,000
+- bunny-5000    the same, 5,000 x 5,000; straightforward on 500 seeded views only, scaled (below)
 - bunny-10000   the same, 10,000 x 10,000; straightforward on 500 seeded views only, scaled (below)
 - igea-2000     igea_triangles.ply (269k faces, 0.1 m), desktop-triangulation, normal-offset: 2,000 x 2,000
 - cornell-2000  cornell_box.obj (a 2 m room with two blocks, open front; turned Y-up -> Z-up as Blender's OBJ
@@ -103,6 +104,7 @@ SCENES = {
 # case: (scene, samples, candidates, straightforward views or None for all), in the order they run
 CASES = {
     "bunny-2000": ("bunny", 2000, 2000, None),
+    "bunny-5000": ("bunny", 5000, 5000, 500),
     "bunny-10000": ("bunny", 10_000, 10_000, 500),
     "igea-2000": ("igea", 2000, 2000, None),
     "cornell-2000": ("cornell", 2000, 300, None),

@@ -107,6 +107,12 @@ LOOP_PAIR_BYTES = 8          # the pairs found so far: a row and a column, int32
 # and split_patches make).
 BLOCK_STATE_PATCH_SHARE = 1 / 8
 BLOCK_STATE_OCTANT_SHARE = 1 / 2
+# The hierarchical proofs (measurability.auto_method picks them on the BVH tree at scale): the distance bound,
+# the triangle tree and each sample's clearance with their temporaries, measured 200-270 MB above culling on
+# the bunny at 2,000^2 to 10,000^2 (benchmarks/hierarchical.py's +MB); and a float32 stop per (position,
+# patch of 8), taken as v x s / 8.
+HIERARCHICAL_BYTES = 320 * MB
+HIERARCHICAL_BLOCK_SHARE = 4 / 8
 # Assembling the matrix: the lists and their concatenation (8 + 8), from_pairs' int64 keys and their
 # temporaries (8 + 8) and the int32 result (4).
 ASSEMBLY_PAIR_BYTES = 36
@@ -182,6 +188,7 @@ class Shape:
     footprint_share : float, share of all candidate pairs in the footprint's neighbour cells (the pilot's;
         unknown: FOOTPRINT_SPARSE_SHARE, the most the sparse path takes)
     cast_bytes : float, bytes of one ray-casting call's working set beyond the rays (numpy backend)
+    caster : str, the ray caster's name ('bvh': the measurability's proofs at scale, measurability.auto_method)
     """
 
     method: str
@@ -190,6 +197,7 @@ class Shape:
     footprint: bool = True
     footprint_share: float = FOOTPRINT_SPARSE_SHARE
     cast_bytes: float = 0.0
+    caster: str = ""
 
 
 @dataclass(frozen=True)
@@ -248,10 +256,12 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
     kept = kept_samples + kept_views + PATCH_BYTES * s
     states = min(BLOCK_STATE_PATCH_SHARE * v * s, occlusion.MAX_BLOCK_STATES) \
         + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES)
+    if measurability.auto_method(shape.caster, s, v, with_mesh=True) == "hierarchical":
+        states += HIERARCHICAL_BYTES + HIERARCHICAL_BLOCK_SHARE * v * s
     out["measurability"] = kept_samples + kept_views + max(
         PATCH_BUILD_BYTES * s,
         PATCH_BYTES * s + MEASURE_LOOP_BYTES + shape.cast_bytes + LOOP_PAIR_BYTES * nnz + states,
-        PATCH_BYTES * s + ASSEMBLY_PAIR_BYTES * nnz)
+        PATCH_BYTES * s + ASSEMBLY_PAIR_BYTES * nnz + states)      # the states live until the matrix is made
 
     matrix = MATRIX_PAIR_BYTES * nnz + MATRIX_COLUMN_BYTES * v
     fill = nnz / max(s * v, 1.0)
@@ -556,7 +566,8 @@ def shape_of(settings, caster=None, footprint_share: float = FOOTPRINT_SPARSE_SH
     if getattr(caster, "name", None) == "numpy":
         cast = NUMPY_CAST_ENTRY_BYTES * float(getattr(caster, "chunk", 2_000_000))
     return Shape(method=settings.method, solver=settings.solver, threshold=float(settings.registration_threshold),
-                 footprint=settings.sensor.fov is not None, footprint_share=footprint_share, cast_bytes=cast)
+                 footprint=settings.sensor.fov is not None, footprint_share=footprint_share, cast_bytes=cast,
+                 caster=str(getattr(caster, "name", "")))
 
 
 def format_bytes(n: float) -> str:

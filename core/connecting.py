@@ -310,7 +310,8 @@ def connect(samples, candidates: Candidates, matrix: SparseBoolMatrix, sensor, c
         report.evaluated += len(new)
         if len(new) == 0:
             continue
-        cols = measurability.compute(samples, new, sensor, caster, eps, should_cancel=should_cancel, mesh=mesh)
+        cols = measurability.compute(samples, new, sensor, caster, eps, should_cancel=should_cancel, mesh=mesh,
+                                     method="auto")
         counts = cols.column_counts()
         # Larger than m_S would raise the normalizer and undo registrations the plan relies on.
         fits = (counts >= graph.need) & (counts <= graph.m_s)

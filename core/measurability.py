@@ -237,6 +237,10 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
 PROOF_PATCH_SIZE = 8
 PROOF_REACH = 4.0
 PROOF_VOXEL = 0.25
+# auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
+# where their stop per (position, patch) would outgrow the block states' bound.
+HIERARCHICAL_MIN_PAIRS = 10_000_000
+HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
 
 
 def _proven_stops(field, patches, emitter, patch):
@@ -283,6 +287,23 @@ def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven):
     return free
 
 
+def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool) -> str:
+    """The method that is faster for the caster of this name and this size, as measured
+    (benchmarks/hierarchical.py); "culling" without the mesh.
+
+    The hierarchical proofs cost about a second of fixed work (the distance bound, each sample's clearance)
+    and a few microseconds a block, and save about half the rays. Only Blender's BVH tree, one Python call
+    a ray (about 2.5 us), makes that pay, and only at scale: the bunny at 2,000^2 (4 M pairs) 4.1 s against
+    culling's 3.6 s, at 5,000^2 17.3 s against 20.4 s, at 10,000^2 51.9 s against 70.2 s. On Embree
+    (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per
+    (position, patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
+    """
+    pairs = samples * candidates
+    if with_mesh and caster_name == "bvh" and HIERARCHICAL_MIN_PAIRS <= pairs <= HIERARCHICAL_MAX_PAIRS:
+        return "hierarchical"
+    return "culling"
+
+
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
@@ -304,14 +325,16 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     mesh : TargetMesh whose triangles `caster` casts against, or None; with it, (position, patch) blocks
         behind one planar occluder are proven hidden by one probe ray each (core/occlusion.py)
     method : "culling", or "hierarchical" (needs `mesh`): (emitter, patch) blocks are also proven visible
-        without rays where their shaft is empty (core/visibility_proofs.py)
+        without rays where their shaft is empty (core/visibility_proofs.py); "auto": `auto_method`'s choice
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
     o, a, u = candidates.position, candidates.direction, candidates.up
     s, v = len(p), len(o)
+    if method == "auto":
+        method = auto_method(getattr(caster, "name", ""), s, v, mesh is not None)
     if method not in ("culling", "hierarchical"):
-        raise ValueError(f"unknown measurability method {method!r} (culling, hierarchical)")
+        raise ValueError(f"unknown measurability method {method!r} (auto, culling, hierarchical)")
     if method == "hierarchical" and mesh is None:
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
     proofs = method == "hierarchical"
@@ -326,7 +349,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
         prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps)
     block = max(1, block_entries // max(P, 1))
-    stats = dict(samples=s, candidates=v, patches=P, pairs_total=s * v, pairs_after_culling=0,
+    stats = dict(method=method, samples=s, candidates=v, patches=P, pairs_total=s * v, pairs_after_culling=0,
                  pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,
                  pairs_hidden=0, seconds_culling=0.0, seconds_occlusion=0.0, seconds_tests=0.0,
                  seconds_visibility=0.0)

@@ -226,7 +226,8 @@ def plan_scan(mesh: TargetMesh, settings: PlanSettings, caster, scale: float = 1
     bar.stage("measurability")
     t = time.perf_counter()
     matrix = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, progress=bar,
-                                   should_cancel=should_cancel, check_pairs=budget.check_pairs, mesh=mesh)
+                                   should_cancel=should_cancel, check_pairs=budget.check_pairs, mesh=mesh,
+                                   method="auto")
     timing["measurability"] = time.perf_counter() - t
 
     bar.stage("connecting")

@@ -40,3 +40,29 @@ def test_bvh_first_hit_distances(ext):
                                   np.array([[0, 0, -1.0], [0, 0, -1.0], [0, 0, -1.0]]), np.array([5.0, 0.5, 5.0]))
     np.testing.assert_allclose(dist[:1], [1.0])
     assert np.isinf(dist[1:]).all() and face.tolist() == [0, -1, -1]
+
+
+def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matrix(ext, empty_scene, monkeypatch):
+    """`compute(method="auto")`, as the planner calls it: on Blender's BVH tree from HIERARCHICAL_MIN_PAIRS
+    on (lowered here to this small case) the hierarchical proofs, with culling's matrix and fewer rays; on
+    Embree culling."""
+    target = module(ext, "addon.target")
+    bvh = module(ext, "addon.raycast_bvh")
+    core = lambda name: module(ext, f"core.{name}")   # noqa: E731
+    measurability = core("measurability")
+    bpy.ops.mesh.primitive_monkey_add(size=0.2)
+    mesh = target.target_mesh([bpy.context.active_object], "Suzanne")
+    sensor = core("sensors").preset("desktop-triangulation")
+    samples = core("sampling").sample_surface(mesh, 600, seed=1)
+    cands = core("candidates").generate("normal-offset", mesh, sensor, 200, seed=1)
+    caster = bvh.BVHRayCaster(mesh.vertices, mesh.faces)
+    monkeypatch.setattr(measurability, "HIERARCHICAL_MIN_PAIRS", len(samples) * len(cands))
+    auto = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="auto")
+    culling = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="culling")
+    assert auto.stats["method"] == "hierarchical" and culling.stats["method"] == "culling"
+    np.testing.assert_array_equal(auto.indptr, culling.indptr)
+    np.testing.assert_array_equal(auto.indices, culling.indices)
+    assert auto.stats["segments_proven"] > 0 and auto.stats["rays_cast"] < culling.stats["rays_cast"]
+    embree = core("raycast").EmbreeRayCaster(mesh.vertices, mesh.faces)
+    on_embree = measurability.compute(samples, cands, sensor, embree, mesh.epsilon, mesh=mesh, method="auto")
+    assert on_embree.stats["method"] == "culling"

@@ -58,6 +58,20 @@ def test_the_matrix_terms_grow_with_the_pairs():
     assert b["sampling"] == a["sampling"] and b["candidates"] == a["candidates"]
 
 
+def test_the_hierarchical_proofs_count_where_the_bvh_tree_takes_them():
+    """measurability.auto_method takes the proofs on Blender's BVH tree from 10 M pairs on; the estimate counts
+    their memory exactly there."""
+    bvh = budget.Shape(method="normal-offset", solver="registration-greedy", threshold=0.2, caster="bvh")
+    embree = budget.Shape(method="normal-offset", solver="registration-greedy", threshold=0.2, caster="embree")
+    for s, v, proofs in ((2000, 2000, False), (4000, 2000, False), (5000, 2000, True), (10_000, 10_000, True)):
+        assert (measurability.auto_method("bvh", s, v, with_mesh=True) == "hierarchical") == proofs
+        assert measurability.auto_method("embree", s, v, with_mesh=True) == "culling"
+        assert measurability.auto_method("bvh", s, v, with_mesh=False) == "culling"
+        extra = budget.stage_bytes(bvh, s, v, 70_000, 0.1 * s * v)["measurability"] - \
+            budget.stage_bytes(embree, s, v, 70_000, 0.1 * s * v)["measurability"]
+        assert extra == (budget.HIERARCHICAL_BYTES + budget.HIERARCHICAL_BLOCK_SHARE * s * v if proofs else 0)
+
+
 @pytest.mark.parametrize("solver", ["greedy", "registration-greedy", "best", "exact"])
 @pytest.mark.parametrize("method", ["normal-offset", "view-sphere", "tripod-grid"])
 def test_the_estimate_is_monotone_in_every_size(method, solver):
