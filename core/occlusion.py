@@ -60,6 +60,14 @@ class Occluders:
     region: np.ndarray
     edge_start: np.ndarray
     edges: np.ndarray
+    region_area: np.ndarray       # (r,) float64, each region's area
+
+    def could_hide(self, radius: float) -> float:
+        """The share of the surface in regions of at least a disc of `radius` in area: only there can a
+        shaft that wide cross a region inside its boundary (a scanned object's small curved triangles
+        hide nothing, and probing them costs rays that prove nothing)."""
+        total = float(self.region_area.sum())
+        return float(self.region_area[self.region_area >= np.pi * radius ** 2].sum()) / max(total, 1e-300)
 
     @classmethod
     def of(cls, mesh) -> "Occluders":
@@ -86,7 +94,8 @@ class Occluders:
         owner = region[bound_face]
         order = np.argsort(owner, kind="stable")
         edge_start = np.searchsorted(owner[order], np.arange(int(region.max(initial=-1)) + 2))
-        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1))
+        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1),
+                   np.bincount(region, weights=mesh.face_areas, minlength=len(edge_start) - 1))
 
 
 # Planes and lines are keyed by their parameters rounded to these fractions of the diagonal (and of a unit

@@ -238,3 +238,27 @@ def test_blocks_not_proven_hidden_are_split_and_their_octants_proven(monkeypatch
     assert split.stats["sub_blocks_hidden"] > 100
     assert split.stats["pairs_hidden"] > whole.stats["pairs_hidden"]
     assert split.stats["rays_cast"] < whole.stats["rays_cast"]       # probes included
+
+
+def test_a_curved_object_of_small_triangles_gets_no_probes():
+    """A sphere of 3,200 small triangles has no planar region as large as a patch: probing it would cost rays
+    that prove nothing, so none is cast, and the matrix is culling's."""
+    lat, lon = np.meshgrid(np.linspace(0.05, np.pi - 0.05, 41), np.linspace(0, 2 * np.pi, 41)[:-1], indexing="ij")
+    v = 0.1 * np.column_stack([np.sin(lat).ravel() * np.cos(lon).ravel(), np.sin(lat).ravel() * np.sin(lon).ravel(),
+                               np.cos(lat).ravel()])
+    f = []
+    for i in range(40):
+        for j in range(40):
+            a, b, c, d = i * 40 + j, i * 40 + (j + 1) % 40, (i + 1) * 40 + (j + 1) % 40, (i + 1) * 40 + j
+            f += [(a, c, b), (a, d, c)]
+    mesh = TargetMesh.from_arrays(v, np.array(f[:-80]), name="sphere")    # the last ring left open
+    sensor = preset("desktop-triangulation")
+    samples = sample_surface(mesh, 800, seed=0)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("normal-offset", mesh, sensor, 100, seed=0)
+    assert mesh.occluders.could_hide(np.median(measurability.build_patches(
+        samples.points, samples.normals, samples.weights).radius)) < measurability.PROBE_AREA_SHARE
+    plain = compute(samples, cands, sensor, caster, mesh.epsilon)
+    with_mesh = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    assert with_mesh.stats["probes_cast"] == 0 and with_mesh.stats["rays_cast"] == plain.stats["rays_cast"]
+    np.testing.assert_array_equal(with_mesh.indices, plain.indices)
