@@ -44,7 +44,7 @@ from .candidates import ROLLS, Candidates, classify_points, clear_of, fibonacci_
 from .errors import PlanCancelled
 from .registration import RegistrationGraph, widest_reach
 from .sampling import farthest_point_indices
-from .sparse import SparseBoolMatrix, gather_runs
+from .sparse import SparseBoolMatrix, gather_runs, hstack
 
 MAX_ROUNDS = 6
 MIN_DIRECTIONS = 32            # views of an aim point at least, spread over the sphere
@@ -76,22 +76,6 @@ class Connecting:
         return {"rounds": self.rounds, "evaluated": self.evaluated, "added": self.added,
                 "reach_before": self.reach_before, "reach_after": self.reach_after, "stopped": self.stopped,
                 "seconds": self.seconds}
-
-
-def hstack(left: SparseBoolMatrix, right: SparseBoolMatrix) -> SparseBoolMatrix:
-    """The columns of `left` then those of `right` (the same rows).
-
-    The stats add up the work of both (pairs tested, rays cast, seconds: `right`'s may count columns
-    evaluated and then left out); the counts of the result are its own.
-    """
-    indptr = np.concatenate([left.indptr, right.indptr[1:] + left.indptr[-1]])
-    stats = dict(left.stats)
-    for key, value in right.stats.items():
-        if isinstance(value, (int, float)) and key in stats and key not in ("samples", "patches"):
-            stats[key] = stats[key] + value
-    stats["candidates"] = len(indptr) - 1
-    stats["pairs_measurable"] = int(indptr[-1])
-    return SparseBoolMatrix(indptr, np.concatenate([left.indices, right.indices]), left.n_rows, stats)
 
 
 def append(candidates: Candidates, new: Candidates) -> Candidates:

@@ -27,7 +27,9 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
    (position, sample) of a chunk: the rolls of a position share it; the
    triangulation camera only for pairs the laser sees).
 
-No dense views x samples float array is ever built.
+No dense views x samples float array is ever built. The work splits into cells of views
+(`view_cells`), each a pure function of (mesh, samples, its views, sensor) (`compute_cell`), whose results
+`combine` side by side into the whole matrix: what a distributed engine would hand out.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from .distance_field import DistanceBound
 from .raycast import segments_free
 from .sampling import SurfaceSamples
 from .sensors import Sensor
-from .sparse import SparseBoolMatrix
+from .sparse import SparseBoolMatrix, hstack
 from .triangle_tree import TriangleTree
 
 
@@ -459,3 +461,48 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     stats["pairs_measurable"] = len(rows)
     stats["seconds"] = time.perf_counter() - t0
     return SparseBoolMatrix.from_pairs(rows, cols, s, v, stats)
+
+
+def view_cells(candidates: Candidates, views_per_cell: int) -> list:
+    """The candidates cut into runs of about `views_per_cell` views, each a cell of independent work.
+
+    A cut falls only where the position changes, so the rolls of a position (which share their laser rays)
+    stay in one cell. Returns a list of (start, stop) index pairs covering 0..v in order.
+    """
+    v = len(candidates)
+    if v == 0:
+        return []
+    step = max(1, int(views_per_cell))
+    fresh = np.ones(v, dtype=bool)
+    fresh[1:] = np.any(candidates.position[1:] != candidates.position[:-1], axis=1)
+    starts = np.flatnonzero(fresh)                   # where a position's run of views begins
+    cuts = [0]
+    for target in range(step, v, step):
+        i = int(np.searchsorted(starts, target))
+        if i < len(starts) and starts[i] > cuts[-1]:
+            cuts.append(int(starts[i]))
+    cuts = sorted(set(cuts))
+    return list(zip(cuts, cuts[1:] + [v]))
+
+
+def compute_cell(samples: SurfaceSamples, candidates: Candidates, cell, sensor: Sensor, caster, eps: float,
+                 mesh=None, method: str = "auto", **kwargs) -> SparseBoolMatrix:
+    """The columns of the views candidates[start:stop] (`cell` = (start, stop), from `view_cells`).
+
+    A pure function of (mesh, samples, the cell's views, sensor): nothing is shared between cells, so they can
+    be evaluated in any order, in other processes or on other machines, and `combine` of their results in
+    cell order is `compute` over all the views (the same matrix; only the work counted in the stats differs,
+    e.g. probes the cells repeat for positions they share with none).
+    """
+    start, stop = cell
+    part = Candidates(candidates.position[start:stop], candidates.direction[start:stop], candidates.up[start:stop],
+                      candidates.method, candidates.standoff, candidates.layout)
+    return compute(samples, part, sensor, caster, eps, mesh=mesh, method=method, **kwargs)
+
+
+def combine(parts) -> SparseBoolMatrix:
+    """The cells' matrices (samples x their views, in cell order) side by side: samples x all views."""
+    parts = list(parts)
+    if not parts:
+        raise ValueError("no cells to combine")
+    return hstack(*parts)

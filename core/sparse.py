@@ -109,3 +109,23 @@ def stable_order(keys, bound: int) -> np.ndarray:
         low = np.argsort((keys & 0xFFFF).astype(np.uint16), kind="stable")
         return low[np.argsort((keys[low] >> 16).astype(np.uint16), kind="stable")]
     return np.argsort(keys, kind="stable")
+
+
+def hstack(*parts: SparseBoolMatrix) -> SparseBoolMatrix:
+    """The columns of each part in turn (the same rows), in one pass: O(total columns + entries).
+
+    The stats add up the work of all (pairs tested, rays cast, seconds: a part's may count columns evaluated
+    and then left out), the first part's other entries kept; the counts of the result are its own.
+    """
+    if not parts:
+        raise ValueError("hstack of no matrices")
+    shift = np.cumsum([0] + [int(m.indptr[-1]) for m in parts[:-1]])
+    indptr = np.concatenate([parts[0].indptr[:1]] + [m.indptr[1:] + k for m, k in zip(parts, shift)])
+    stats = dict(parts[0].stats)
+    for m in parts[1:]:
+        for key, value in m.stats.items():
+            if isinstance(value, (int, float)) and key in stats and key not in ("samples", "patches"):
+                stats[key] = stats[key] + value
+    stats["candidates"] = len(indptr) - 1
+    stats["pairs_measurable"] = int(indptr[-1])
+    return SparseBoolMatrix(indptr, np.concatenate([m.indices for m in parts]), parts[0].n_rows, stats)

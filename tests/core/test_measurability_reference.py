@@ -262,3 +262,38 @@ def test_a_curved_object_of_small_triangles_gets_no_probes():
     with_mesh = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
     assert with_mesh.stats["probes_cast"] == 0 and with_mesh.stats["rays_cast"] == plain.stats["rays_cast"]
     np.testing.assert_array_equal(with_mesh.indices, plain.indices)
+
+
+@pytest.mark.parametrize("method", ["culling", "hierarchical"])
+def test_view_cells_are_independent_and_combine_to_the_whole_matrix(method):
+    """Cells of views evaluated one by one, in reverse order (as a distributed engine might return them), then
+    combined: the matrix over all views, with each roll set of a position kept in one cell."""
+    mesh = two_rooms_behind_a_wall()
+    sensor = preset("phase-shift-tls")
+    samples = sample_surface(mesh, 600, seed=0)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 40, seed=0, caster=caster)
+    whole = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method=method)
+    cells = measurability.view_cells(cands, 7)
+    assert len(cells) >= 4 and cells[0][0] == 0 and cells[-1][1] == len(cands)
+    assert all(a[1] == b[0] for a, b in zip(cells, cells[1:]))
+    parts = {cell: measurability.compute_cell(samples, cands, cell, sensor, caster, mesh.epsilon, mesh=mesh,
+                                              method=method) for cell in reversed(cells)}
+    joined = measurability.combine(parts[cell] for cell in cells)
+    np.testing.assert_array_equal(joined.indptr, whole.indptr)
+    np.testing.assert_array_equal(joined.indices, whole.indices)
+    assert joined.stats["candidates"] == len(cands) and joined.stats["pairs_measurable"] == whole.nnz
+
+
+def test_view_cells_keep_the_rolls_of_a_position_together():
+    mesh = TargetMesh.from_arrays(*two_blocks(), name="blocks")
+    cands = generate("normal-offset", mesh, preset("desktop-triangulation"), 120, seed=0)
+    _, position, rolls = np.unique(cands.position, axis=0, return_inverse=True, return_counts=True)
+    assert rolls.max() > 1                                   # positions with several rolls
+    cell_of = np.zeros(len(cands), dtype=int)
+    cells = measurability.view_cells(cands, 10)
+    for k, (start, stop) in enumerate(cells):
+        cell_of[start:stop] = k
+    assert len(cells) >= 5
+    for p in range(len(rolls)):
+        assert len(np.unique(cell_of[position.reshape(-1) == p])) == 1

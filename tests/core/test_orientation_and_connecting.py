@@ -137,9 +137,9 @@ def test_connecting_is_skipped_when_every_pair_registers():
 
 
 def test_hstack_keeps_columns_and_counts():
-    from core.sparse import SparseBoolMatrix
+    from core.sparse import SparseBoolMatrix, hstack
     a = SparseBoolMatrix.from_dense(np.array([[1, 0], [1, 1], [0, 0]], bool))
     b = SparseBoolMatrix.from_dense(np.array([[0], [0], [1]], bool))
-    m = connecting.hstack(a, b)
+    m = hstack(a, b)
     np.testing.assert_array_equal(m.to_dense(), np.array([[1, 0, 0], [1, 1, 0], [0, 0, 1]], bool))
     assert m.stats["pairs_measurable"] == 4 and m.stats["candidates"] == 3
