@@ -153,16 +153,26 @@ def wall_of_small_quads():
     return TargetMesh.from_arrays(*merge(*parts), name="wall of small quads")
 
 
-def test_a_wall_of_many_coplanar_triangles_is_one_occluder():
-    mesh = wall_of_small_quads()
+def tls_case(mesh, n_samples=1500, n_cands=30):
+    """(sensor, samples, caster, candidates): the phase-shift TLS on `mesh`'s tripod grid, the numpy caster."""
     sensor = preset("phase-shift-tls")
-    samples = sample_surface(mesh, 1500, seed=0)
+    samples = sample_surface(mesh, n_samples, seed=0)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    cands = generate("tripod-grid", mesh, sensor, 30, seed=0, caster=caster)
+    return sensor, samples, caster, generate("tripod-grid", mesh, sensor, n_cands, seed=0, caster=caster)
+
+
+def plain_and_probed(mesh):
+    """The matrix without and with the mesh's occlusion proofs (checked equal), and the samples."""
+    sensor, samples, caster, cands = tls_case(mesh)
     plain = compute(samples, cands, sensor, caster, mesh.epsilon)
     probed = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
     np.testing.assert_array_equal(probed.indices, plain.indices)
     np.testing.assert_array_equal(probed.indptr, plain.indptr)
+    return plain, probed, samples
+
+
+def test_a_wall_of_many_coplanar_triangles_is_one_occluder():
+    _, probed, samples = plain_and_probed(wall_of_small_quads())
     # The shafts are wider than any one quad of the wall (patches of 32 samples here are about 1 m across),
     # so only the wall's face as one region proves blocks hidden.
     assert np.median(measurability.build_patches(samples.points, samples.normals, samples.weights).radius) > 0.5
@@ -209,14 +219,7 @@ def test_a_wall_of_bricks_meeting_at_t_junctions_is_one_occluder():
         opening = (np.isclose(np.abs(mid[:, 1]), 0.5) & (mid[:, 2] <= 0.5)) | (np.isclose(mid[:, 2], 0.5)
                                                                               & (np.abs(mid[:, 1]) <= 0.5))
         assert (outline | opening).all()
-    sensor = preset("phase-shift-tls")
-    samples = sample_surface(mesh, 1500, seed=0)
-    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    cands = generate("tripod-grid", mesh, sensor, 30, seed=0, caster=caster)
-    plain = compute(samples, cands, sensor, caster, mesh.epsilon)
-    probed = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
-    np.testing.assert_array_equal(probed.indices, plain.indices)
-    np.testing.assert_array_equal(probed.indptr, plain.indptr)
+    _, probed, _ = plain_and_probed(mesh)
     # A brick (0.5 x 0.25 m) is far smaller than a shaft, so only the face as one region proves blocks hidden.
     assert probed.stats["blocks_hidden"] > 200
 
@@ -225,10 +228,7 @@ def test_blocks_not_proven_hidden_are_split_and_their_octants_proven(monkeypatch
     """Figure 4's recursion: where a block's probe is blocked but its shaft is too wide for a proof, the
     patch's octants are probed; the matrix stays the per-pair one, with fewer rays than without the split."""
     mesh = brick_wall_rooms()
-    sensor = preset("phase-shift-tls")
-    samples = sample_surface(mesh, 1500, seed=0)
-    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    cands = generate("tripod-grid", mesh, sensor, 30, seed=0, caster=caster)
+    sensor, samples, caster, cands = tls_case(mesh)
     split = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
     monkeypatch.setattr(measurability, "SPLIT_PATCHES_OF", 10 ** 9)
     whole = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
