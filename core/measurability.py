@@ -55,7 +55,7 @@ from .triangle_tree import TriangleTree
 # surface an octant keeps about a quarter of them, enough that a proof saves more rays than its probe costs.
 SPLIT_PATCHES_OF = 12
 # Probes only when at least this share of the surface lies in planar regions a patch's shaft could fit in
-# (occlusion.Occluders.could_hide at the median patch radius): not on a scanned object's small curved triangles.
+# (occlusion.could_hide at the median patch radius): not on a scanned object's small curved triangles.
 PROBE_AREA_SHARE = 0.05
 
 
@@ -351,7 +351,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     cell_radius = float(sensor.baseline) if sensor.type == "triangulation" else 0.0
     prover = None
     if mesh is not None and len(positions) * P <= occlusion.MAX_BLOCK_STATES and \
-            mesh.occluders.could_hide(float(np.median(patches.radius))) >= PROBE_AREA_SHARE:
+            occlusion.could_hide(mesh, float(np.median(patches.radius))) >= PROBE_AREA_SHARE:
         sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
         prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps)
     block = max(1, block_entries // max(P, 1))

@@ -61,6 +61,13 @@ class TargetMesh:
             object.__setattr__(self, "two_sided", np.zeros(len(self.faces), dtype=bool))
 
     @functools.cached_property
+    def planes(self):
+        """(plane (m,) int64, area (g,) float64): each face's plane and each plane's area
+        (core/occlusion.py's `plane_groups`), made once per mesh."""
+        from .occlusion import plane_groups
+        return plane_groups(self)
+
+    @functools.cached_property
     def occluders(self):
         """The planar regions that hide what lies behind them (core/occlusion.py): made once per mesh, for the
         run's measurability and every connecting round's."""

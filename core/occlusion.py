@@ -60,14 +60,6 @@ class Occluders:
     region: np.ndarray
     edge_start: np.ndarray
     edges: np.ndarray
-    region_area: np.ndarray       # (r,) float64, each region's area
-
-    def could_hide(self, radius: float) -> float:
-        """The share of the surface in regions of at least a disc of `radius` in area: only there can a
-        shaft that wide cross a region inside its boundary (a scanned object's small curved triangles
-        hide nothing, and probing them costs rays that prove nothing)."""
-        total = float(self.region_area.sum())
-        return float(self.region_area[self.region_area >= np.pi * radius ** 2].sum()) / max(total, 1e-300)
 
     @classmethod
     def of(cls, mesh) -> "Occluders":
@@ -76,10 +68,8 @@ class Occluders:
         normal = mesh.face_normals
         offset = np.einsum("ij,ij->i", normal, mesh.vertices[f[:, 0]])
         scale = max(float(mesh.diagonal), 1e-300)
-        plane_rows = np.column_stack([np.round(normal / KEY_QUANTUM),
-                                      np.round(offset / (KEY_QUANTUM * scale))]).astype(np.int64)
-        plane, members = np.unique(plane_rows, axis=0, return_inverse=True, return_counts=True)[1:]
-        plane = plane.reshape(-1)
+        plane = mesh.planes[0]
+        members = np.bincount(plane)
         # A triangle alone in its plane is its own region, bounded by its own edges (most of a scanned
         # surface); only the triangles that share a plane with others are cut into pieces and joined.
         shared = np.flatnonzero(members[plane] > 1)
@@ -94,8 +84,27 @@ class Occluders:
         owner = region[bound_face]
         order = np.argsort(owner, kind="stable")
         edge_start = np.searchsorted(owner[order], np.arange(int(region.max(initial=-1)) + 2))
-        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1),
-                   np.bincount(region, weights=mesh.face_areas, minlength=len(edge_start) - 1))
+        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1))
+
+
+def plane_groups(mesh):
+    """(plane (m,) int64, area (g,) float64): the faces grouped by their plane (normal and offset keyed to
+    KEY_QUANTUM; the same orientation), and each group's area."""
+    normal = mesh.face_normals
+    offset = np.einsum("ij,ij->i", normal, mesh.vertices[mesh.faces[:, 0]])
+    scale = max(float(mesh.diagonal), 1e-300)
+    rows = np.column_stack([np.round(normal / KEY_QUANTUM), np.round(offset / (KEY_QUANTUM * scale))])
+    plane = np.unique(rows.astype(np.int64), axis=0, return_inverse=True)[1].reshape(-1)
+    return plane, np.bincount(plane, weights=mesh.face_areas)
+
+
+def could_hide(mesh, radius: float) -> float:
+    """At least the share of the surface in planar regions of a disc of `radius` in area or more: only there
+    can a shaft that wide cross a region inside its boundary (a scanned object's small curved triangles hide
+    nothing, and probing them costs rays that prove nothing). From the planes alone (a region lies in one,
+    so this is an upper bound), without building the regions."""
+    area = mesh.planes[1]
+    return float(area[area >= np.pi * radius ** 2].sum()) / max(float(area.sum()), 1e-300)
 
 
 # Planes and lines are keyed by their parameters rounded to these fractions of the diagonal (and of a unit

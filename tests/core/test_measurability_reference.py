@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from core import measurability
+from core import measurability, occlusion
 from core.candidates import generate
 from core.mesh import TargetMesh
 from core.measurability import compute
@@ -256,7 +256,7 @@ def test_a_curved_object_of_small_triangles_gets_no_probes():
     samples = sample_surface(mesh, 800, seed=0)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
     cands = generate("normal-offset", mesh, sensor, 100, seed=0)
-    assert mesh.occluders.could_hide(np.median(measurability.build_patches(
+    assert occlusion.could_hide(mesh, np.median(measurability.build_patches(
         samples.points, samples.normals, samples.weights).radius)) < measurability.PROBE_AREA_SHARE
     plain = compute(samples, cands, sensor, caster, mesh.epsilon)
     with_mesh = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
