@@ -75,13 +75,13 @@ class Occluders:
         shared = np.flatnonzero(members[plane] > 1)
         alone = np.flatnonzero(members[plane] == 1)
         edge = _plane_line_edges(mesh.vertices, f[shared], normal[shared], plane[shared], scale)
-        a, b, piece_face, p0, p1 = _elementary_pieces(edge, KEY_QUANTUM * scale)
+        a, b, piece_face, e, pc, point_t = _elementary_pieces(edge, KEY_QUANTUM * scale)
         region = _components(m, shared[a], shared[b])
+        piece_owner, p0, p1 = _merged_boundary(edge, region[shared], piece_face, e, pc, point_t)
         tri = mesh.vertices[f[alone]]
-        bound_face = np.concatenate([shared[piece_face], np.repeat(alone, 3)])
+        owner = np.concatenate([piece_owner, np.repeat(region[alone], 3)])
         starts = np.concatenate([p0, tri.reshape(-1, 3)])
         ends = np.concatenate([p1, tri[:, [1, 2, 0]].reshape(-1, 3)])
-        owner = region[bound_face]
         order = np.argsort(owner, kind="stable")
         edge_start = np.searchsorted(owner[order], np.arange(int(region.max(initial=-1)) + 2))
         return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1))
@@ -164,7 +164,8 @@ def _elementary_pieces(edge, tolerance):
 
     Returns ``a, b`` (k,): the triangle pairs that share a piece, one either side of it (to be joined); and
     the boundary pieces, those not so shared (covered once, or by two triangles on the same side, or by three
-    or more): ``face`` (q,), the triangle whose edge it is, and ``p0, p1`` (q, 3), its ends.
+    or more): ``face`` (q,), the triangle whose edge it is, ``e`` (q,) that edge, ``pc`` (q,) the piece's
+    number (piece i runs from breakpoint i to i + 1 of its line), and ``point_t``, the breakpoints' parameters.
     """
     key, t0, t1 = edge["key"], edge["t0"], edge["t1"]
     n = len(key)
@@ -192,10 +193,30 @@ def _elementary_pieces(edge, tolerance):
     shared = np.zeros(len(piece), dtype=bool)
     shared[pair[opposite]] = shared[pair[opposite] + 1] = True
     e, pc = owner[~shared], piece[~shared]
-    u, start, base = edge["u"][e], edge["start"][e], t0[e]
-    p0 = start + (point_t[pc] - base)[:, None] * u
-    p1 = start + (point_t[pc + 1] - base)[:, None] * u
-    return edge["face"][ea[opposite]], edge["face"][eb[opposite]], edge["face"][e], p0, p1
+    return edge["face"][ea[opposite]], edge["face"][eb[opposite]], edge["face"][e], e, pc, point_t
+
+
+def _merged_boundary(edge, region_of_face, face, e, pc, point_t):
+    """The boundary pieces of each region joined where they continue each other on one line (a wall's outline
+    cut at every T-junction becomes its few sides again): (owner region (q,), p0 (q, 3), p1 (q, 3)), sorted by
+    region. The same points, far fewer segments for `region_margin`."""
+    owner = region_of_face[face]
+    order = np.lexsort((pc, owner))
+    owner, e, pc = owner[order], e[order], pc[order]
+    # A run continues while the region is the same and the next piece is this one or the next on its line.
+    # (Pieces are numbered along each line, and consecutive numbers on one line are adjacent: the line's key
+    # is part of the numbering, since breakpoints were sorted by key first.)
+    same_line = np.r_[False, edge["key"][e[1:]] == edge["key"][e[:-1]]]
+    step = np.r_[0, np.diff(pc)]
+    fresh = ~(same_line & (owner == np.r_[-1, owner[:-1]]) & (step <= 1))
+    first = np.flatnonzero(fresh)
+    last = np.r_[first[1:], len(pc)] - 1
+    e0, e1 = e[first], e[last]
+    u, start, base = edge["u"][e0], edge["start"][e0], edge["t0"][e0]
+    p0 = start + (point_t[pc[first]] - base)[:, None] * u
+    u1, start1, base1 = edge["u"][e1], edge["start"][e1], edge["t0"][e1]
+    p1 = start1 + (point_t[pc[last] + 1] - base1)[:, None] * u1
+    return owner[first], p0, p1
 
 
 def _components(n, a, b):
@@ -216,25 +237,31 @@ def _components(n, a, b):
 
 def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
     """(n,) the distance from points x (n, 3), each on its triangle `face` (n,), to the nearest boundary edge
-    of that triangle's region (inf for a region without one: a closed plane)."""
+    of that triangle's region (inf for a region without one: a closed plane). In chunks of about `chunk`
+    (point, edge) entries; O(n + entries)."""
     region = occluders.region[face]
     lo, hi = occluders.edge_start[region], occluders.edge_start[region + 1]
     count = hi - lo
+    total = np.cumsum(count)
     out = np.full(len(x), np.inf)
     i = 0
     while i < len(x):
-        j = i + max(1, int(np.searchsorted(np.cumsum(count[i:]), chunk)))
+        done = int(total[i - 1]) if i else 0
+        j = max(i + 1, int(np.searchsorted(total, done + chunk, side="right")))
         c = count[i:j]
         if c.sum():
+            first = np.cumsum(c) - c
             owner = np.repeat(np.arange(i, j), c)
-            edge = np.repeat(lo[i:j], c) + np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+            edge = np.repeat(lo[i:j], c) + np.arange(int(c.sum())) - np.repeat(first, c)
             e0, e1 = occluders.edges[edge, 0], occluders.edges[edge, 1]
             d = e1 - e0
+            w = x[owner] - e0
             with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.clip(np.nan_to_num(np.einsum("ij,ij->i", x[owner] - e0, d) / np.einsum("ij,ij->i", d, d)),
-                            0.0, 1.0)
-            dist = np.linalg.norm(x[owner] - (e0 + t[:, None] * d), axis=1)
-            np.minimum.at(out, owner, dist)
+                t = np.clip(np.nan_to_num(np.einsum("ij,ij->i", w, d) / np.einsum("ij,ij->i", d, d)), 0.0, 1.0)
+            dist = np.linalg.norm(w - t[:, None] * d, axis=1)
+            some = c > 0                         # the entries of each point are one run: a reduceat per chunk
+            part = out[i:j]
+            part[some] = np.minimum.reduceat(dist, first[some])
         i = j
     return out
 
