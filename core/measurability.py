@@ -74,7 +74,8 @@ def pair_constraints(sensor: Sensor, p, n, o, a, u, margin: float | None = None)
     Parameters
     ----------
     p, n : (k, 3) float, sample points and unit normals
-    o, a, u : (k, 3) float, view position, unit direction and up
+    o, a, u : (k, 3) float, view position, unit direction and up (a and u may be None for a TLS, whose
+        fields of view are horizontal all round and vertical from the zenith)
     margin : frustum margin; None takes the sensor's (planning), 0 the full frustum
 
     Returns
@@ -414,29 +415,37 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             offsets = np.arange(int(sz.sum())) - np.repeat(np.cumsum(sz) - sz, sz)
             view = np.repeat(vi[first:last], sz)
             row = patches.order[np.repeat(patches.start[pi[first:last]], sz) + offsets]
-            ok = pair_constraints(sensor, p[row], n[row], o[view], a[view], u[view], margin)
+            block_of = np.repeat(np.arange(first, last), sz) if proofs else None
             if split is not None and split[first:last].any():
-                in_split = np.repeat(split[first:last], sz)
-                in_split[in_split] = prover.sub_hidden(position_id[view[in_split]], row[in_split])
-                stats["pairs_hidden"] += int((ok & in_split).sum())
-                ok &= ~in_split
-            view, row = view[ok], row[ok]
+                # Pairs in an octant proven hidden go before any test, as a hidden block's do.
+                behind = np.repeat(split[first:last], sz)
+                behind[behind] = prover.sub_hidden(position_id[view[behind]], row[behind])
+                stats["pairs_hidden"] += int(behind.sum())
+                view, row = view[~behind], row[~behind]
+                block_of = block_of[~behind] if proofs else None
+            # Each pair's operands gathered once, for the tests and the rays (the TLS needs no axis or up).
+            pv, ov = p[row], o[view]
+            av, uv = (None, None) if sensor.type == "tls" else (a[view], u[view])
+            ok = pair_constraints(sensor, pv, n[row], ov, av, uv, margin)
+            view, row, pv, ov = view[ok], row[ok], pv[ok], ov[ok]
+            if av is not None:
+                av, uv = av[ok], uv[ok]
             proven = None
             if proofs:
-                pair_block = np.repeat(np.arange(first, last), sz)[ok]
-                proven = _near_free(clearance, p[row], row, o[view], block_laser[pair_block])
+                block_of = block_of[ok]
+                proven = _near_free(clearance, pv, row, ov, block_laser[block_of])
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
             if shared_positions:
                 free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven)
             else:
-                free = _rays_free(caster, eps, stats, o[view], p[row], proven)
+                free = _rays_free(caster, eps, stats, ov, pv, proven)
             if two_emitters:
-                view, row = view[free], row[free]
-                cam = camera_positions(sensor, o[view], a[view], u[view])
-                proven = _near_free(clearance, p[row], row, cam, block_camera[pair_block[free]]) if proofs else None
-                free = _rays_free(caster, eps, stats, cam, p[row], proven)
+                view, row, pv = view[free], row[free], pv[free]
+                cam = camera_positions(sensor, ov[free], av[free], uv[free])
+                proven = _near_free(clearance, pv, row, cam, block_camera[block_of[free]]) if proofs else None
+                free = _rays_free(caster, eps, stats, cam, pv, proven)
             rows_out.append(row[free].astype(np.int32))
             cols_out.append(view[free].astype(np.int32))
             stats["seconds_visibility"] += time.perf_counter() - t
