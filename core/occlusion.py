@@ -94,8 +94,23 @@ def plane_groups(mesh):
     offset = np.einsum("ij,ij->i", normal, mesh.vertices[mesh.faces[:, 0]])
     scale = max(float(mesh.diagonal), 1e-300)
     rows = np.column_stack([np.round(normal / KEY_QUANTUM), np.round(offset / (KEY_QUANTUM * scale))])
-    plane = np.unique(rows.astype(np.int64), axis=0, return_inverse=True)[1].reshape(-1)
+    plane = _row_labels(rows.astype(np.int64))[0]
     return plane, np.bincount(plane, weights=mesh.face_areas)
+
+
+def _row_labels(rows):
+    """(label (n,), first (k,)): rows (n, c) int64 labelled 0..k-1 in sorted order of the distinct rows, and
+    the first index of each; np.unique(axis=0)'s inverse and index, by a lexsort (several times faster)."""
+    n = len(rows)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    order = np.lexsort(rows.T[::-1])
+    ordered = rows[order]
+    fresh = np.ones(n, dtype=bool)
+    fresh[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    label = np.empty(n, dtype=np.int64)
+    label[order] = np.cumsum(fresh) - 1
+    return label, order[fresh]
 
 
 def could_hide(mesh, radius: float) -> float:
@@ -143,8 +158,7 @@ def _plane_line_edges(vertices, faces, normal, plane, scale):
     key_rows = np.column_stack([plane[face], np.round(u / KEY_QUANTUM),
                                 np.round(foot / (KEY_QUANTUM * scale))]).astype(np.int64)
     if len(key_rows):
-        first, key = np.unique(key_rows, axis=0, return_index=True, return_inverse=True)[1:]
-        key = key.reshape(-1)
+        key, first = _row_labels(key_rows)
         # One direction for all the edges of a line, so that a point shared by two of them gets one parameter.
         u = u[first][key]
         ta, tb = np.einsum("ij,ij->i", pa, u), np.einsum("ij,ij->i", pb, u)
