@@ -163,13 +163,14 @@ class EmbreeRayCaster:
         TriangleMesh(self._scene, scaled[np.asarray(faces)])
         self._threads = None
 
-    def _run(self, origins, directions, max_distance, trace):
+    def _run(self, origins, directions, max_distance, trace, unit=False):
         """`trace(o, d, limit)` on the scaled float32 rays, chunk by chunk on the thread pool; the chunks'
-        results concatenated (each a tuple of arrays, or one array)."""
+        results concatenated (each a tuple of arrays, or one array). Directions are normalised unless
+        `unit` says they are."""
         n = len(origins)
         o = ((np.asarray(origins, dtype=np.float64) - self._origin) * self._scale).astype(np.float32)
         d = np.asarray(directions, dtype=np.float64)
-        d = (d / np.linalg.norm(d, axis=1)[:, None]).astype(np.float32)
+        d = (d if unit else d / np.linalg.norm(d, axis=1)[:, None]).astype(np.float32)
         limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (n,)) * self._scale
         limit = np.minimum(limit, 3.0e38).astype(np.float32)
         chunks = [slice(s, s + EMBREE_CHUNK) for s in range(0, n, EMBREE_CHUNK)]
@@ -198,11 +199,11 @@ class EmbreeRayCaster:
         return dist, face
 
     def blocked(self, origins, directions, max_distance):
-        """Whether each ray hits a face closer than its limit: ``(n,) bool``."""
+        """Whether each ray (unit `directions`) hits a face closer than its limit: ``(n,) bool``."""
         if len(origins) == 0:
             return np.zeros(0, dtype=bool)
         return self._run(origins, directions, max_distance,
-                         lambda o, d, limit: self._scene.run(o, d, dists=limit) != -1)
+                         lambda o, d, limit: self._scene.run(o, d, dists=limit) != -1, unit=True)
 
 
 def make_caster(backend: str, vertices, faces, bvh_factory=None):

@@ -43,7 +43,7 @@ required density and q(p) the largest density p has been measured at so far (0 a
   of the session's views (never the first) are forgotten and the session goes on from the rest, taking each
   next view by h(v) again; a session that meets the target with fewer views (less cost) replaces the first.
   A greedy session is typically 10-30% above the fewest views that cover (registration-greedy is this loop
-  in the coverage case); on floors of six furnished rooms the rounds bring it from 1.12-1.46x to 0.93-1.12x
+  in the coverage case); on floors of six furnished rooms the rounds bring it from 1.00-1.46x to 0.93-1.12x
   `best`'s count (benchmarks/nbv_vs_best.py). `replan_rounds=0` gives the plain session.
 
 With view costs the figure of merit is h(v) per cost, as in greedy. Ties go to the lowest candidate index,
