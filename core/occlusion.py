@@ -35,7 +35,7 @@ definition's.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,6 +60,8 @@ class Occluders:
     region: np.ndarray
     edge_start: np.ndarray
     edges: np.ndarray
+    # Rasters of the distance to the boundary, made on a region's first probes (`margin_raster`).
+    rasters: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, mesh) -> "Occluders":
@@ -280,6 +282,84 @@ def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
     return out
 
 
+# Regions with at least this many boundary segments get a raster of their distance to the boundary (the
+# segments' distances at the cells' centres), RASTER_CELLS cells along the longer side of their bounding box.
+RASTER_MIN_EDGES = 6
+RASTER_CELLS = 48
+
+
+def margin_raster(occluders: Occluders, region: int, face: int):
+    """(origin (3,), axes (2, 3), corner (2,), cell, distances (gu, gv)) of a region: the distance from each
+    cell centre of a grid over the region's plane to the region's nearest boundary segment. Made once per
+    region, on its first probes."""
+    cached = occluders.rasters.get(region)
+    if cached is not None:
+        return cached
+    edges = occluders.edges[occluders.edge_start[region]:occluders.edge_start[region + 1]]
+    n = occluders.normal[face]
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    axes = np.stack([e1, np.cross(n, e1)])
+    origin = edges[0, 0]
+    uv = (edges.reshape(-1, 3) - origin) @ axes.T                # the boundary encloses the region
+    corner, far = uv.min(axis=0), uv.max(axis=0)
+    cell = max(float((far - corner).max()) / RASTER_CELLS, 1e-12)
+    shape = np.maximum(np.ceil((far - corner) / cell).astype(int), 1)
+    gu, gv = np.meshgrid((np.arange(shape[0]) + 0.5) * cell + corner[0],
+                         (np.arange(shape[1]) + 0.5) * cell + corner[1], indexing="ij")
+    centres = origin + gu.reshape(-1, 1) * axes[0] + gv.reshape(-1, 1) * axes[1]
+    distances = _segment_distances(centres, edges).reshape(shape)
+    occluders.rasters[region] = out = (origin, axes, corner, cell, distances)
+    return out
+
+
+def _segment_distances(points, edges, chunk: int = 1_000_000):
+    """(n,) the distance from each point (n, 3) to the nearest of `edges` (e, 2, 3), in chunks of points."""
+    out = np.empty(len(points))
+    d = edges[:, 1] - edges[:, 0]
+    dd = np.einsum("ij,ij->i", d, d)
+    step = max(1, chunk // max(len(edges), 1))
+    for i in range(0, len(points), step):
+        w = points[i:i + step, None, :] - edges[None, :, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(np.nan_to_num(np.einsum("pek,ek->pe", w, d) / dd), 0.0, 1.0)
+        out[i:i + step] = np.linalg.norm(w - t[..., None] * d, axis=2).min(axis=1)
+    return out
+
+
+def region_fits(occluders: Occluders, x, face, need):
+    """(n,) bool: region_margin(x, face) >= need, the region's raster deciding where its bound is clear.
+
+    A cell's centre c is within half a cell's diagonal of any x in it, and the distance to the boundary
+    changes no faster than x moves, so dist(x) >= D(c) - half diagonal (and <= D(c) + half diagonal); only
+    the points within that band of `need` are measured against every boundary segment.
+    """
+    region = occluders.region[face]
+    count = occluders.edge_start[region + 1] - occluders.edge_start[region]
+    out = np.zeros(len(x), dtype=bool)
+    exact = np.ones(len(x), dtype=bool)
+    big = np.flatnonzero(count >= RASTER_MIN_EDGES)
+    if len(big):
+        order = big[np.argsort(region[big], kind="stable")]
+        runs = np.flatnonzero(np.r_[True, region[order][1:] != region[order][:-1]])
+        for lo, hi in zip(runs, np.r_[runs[1:], len(order)]):
+            idx = order[lo:hi]
+            origin, axes, corner, cell, dist = margin_raster(occluders, int(region[idx[0]]), int(face[idx[0]]))
+            ij = np.floor(((x[idx] - origin) @ axes.T - corner) / cell).astype(np.int64)
+            inside = np.all((ij >= 0) & (ij < np.array(dist.shape)), axis=1)
+            idx, ij = idx[inside], ij[inside]
+            d = dist[ij[:, 0], ij[:, 1]]
+            half = 0.7072 * cell                          # half the diagonal, and a little for rounding
+            sure = d - half >= need[idx]
+            never = d + half < need[idx]
+            out[idx[sure]] = True
+            exact[idx[sure | never]] = False
+    todo = np.flatnonzero(exact)
+    if len(todo):
+        out[todo] = region_margin(occluders, x[todo], face[todo]) >= need[todo]
+    return out
+
+
 def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, radius, eps):
     """Whether the block from the cell sphere (origin, cell_radius) to the patch sphere (centre, radius) is
     proven hidden behind the polygon its probe ray hits first (see the module docstring).
@@ -320,7 +400,7 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     # The boundary distances only where the cheap tests leave a proof possible: they cost the most.
     maybe = np.flatnonzero(apart & (cos_t > 0))
     crossing = origin[idx[maybe]] + dist[maybe, None] * unit[maybe]
-    out[idx[maybe]] = region_margin(occluders, crossing, face[maybe]) >= shaft[maybe] / cos_t[maybe]
+    out[idx[maybe]] = region_fits(occluders, crossing, face[maybe], shaft[maybe] / cos_t[maybe])
     return out, blocked
 
 
