@@ -282,10 +282,13 @@ def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
     return out
 
 
-# Regions with at least this many boundary segments get a raster of their distance to the boundary (the
-# segments' distances at the cells' centres), RASTER_CELLS cells along the longer side of their bounding box.
-RASTER_MIN_EDGES = 6
+# A region gets a raster of its distance to the boundary (the segments' distances at the cells' centres,
+# RASTER_CELLS cells along the longer side of its bounding box) once one call brings it RASTER_MIN_PROBES
+# crossings, if it has RASTER_MIN_EDGES boundary segments; at most MAX_RASTERS of them (float32, 9 kB each).
+RASTER_MIN_EDGES = 4
+RASTER_MIN_PROBES = 64
 RASTER_CELLS = 48
+MAX_RASTERS = 4096
 
 
 def margin_raster(occluders: Occluders, region: int, face: int):
@@ -308,7 +311,7 @@ def margin_raster(occluders: Occluders, region: int, face: int):
     gu, gv = np.meshgrid((np.arange(shape[0]) + 0.5) * cell + corner[0],
                          (np.arange(shape[1]) + 0.5) * cell + corner[1], indexing="ij")
     centres = origin + gu.reshape(-1, 1) * axes[0] + gv.reshape(-1, 1) * axes[1]
-    distances = _segment_distances(centres, edges).reshape(shape)
+    distances = _segment_distances(centres, edges).reshape(shape).astype(np.float32)
     occluders.rasters[region] = out = (origin, axes, corner, cell, distances)
     return out
 
@@ -344,12 +347,16 @@ def region_fits(occluders: Occluders, x, face, need):
         runs = np.flatnonzero(np.r_[True, region[order][1:] != region[order][:-1]])
         for lo, hi in zip(runs, np.r_[runs[1:], len(order)]):
             idx = order[lo:hi]
-            origin, axes, corner, cell, dist = margin_raster(occluders, int(region[idx[0]]), int(face[idx[0]]))
+            r = int(region[idx[0]])
+            if r not in occluders.rasters and (hi - lo < RASTER_MIN_PROBES or len(occluders.rasters) >= MAX_RASTERS):
+                continue                                  # too few crossings to pay for a raster: exact
+            origin, axes, corner, cell, dist = margin_raster(occluders, r, int(face[idx[0]]))
             ij = np.floor(((x[idx] - origin) @ axes.T - corner) / cell).astype(np.int64)
             inside = np.all((ij >= 0) & (ij < np.array(dist.shape)), axis=1)
             idx, ij = idx[inside], ij[inside]
-            d = dist[ij[:, 0], ij[:, 1]]
-            half = 0.7072 * cell                          # half the diagonal, and a little for rounding
+            d = dist[ij[:, 0], ij[:, 1]].astype(np.float64)
+            # Half the diagonal, and a little for rounding (the raster's float32 too).
+            half = 0.7072 * cell + 1e-6 * np.abs(d)
             sure = d - half >= need[idx]
             never = d + half < need[idx]
             out[idx[sure]] = True
