@@ -301,8 +301,9 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
 
     result, state, cut_short = session(report=progress)
     if result.target_met and replan_rounds > 0:
-        result, state, result.replan_rounds = _replan(session, result, state, graph, threshold, deadline, seed,
-                                                      replan_rounds, costs)
+        result, state, rounds = _replan(session, result, state, graph, threshold, deadline, seed, replan_rounds,
+                                        costs, progress)
+        result.replan_rounds = rounds
     covered_share = state.covered_weight / max(state.coverable_weight, 1e-300)
     if cut_short and not result.target_met:
         n = len(result.selected)
@@ -314,7 +315,7 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
     return finished(result, state, t0, graph)
 
 
-def _replan(session, result, state, graph, threshold, deadline, seed, rounds, costs):
+def _replan(session, result, state, graph, threshold, deadline, seed, rounds, costs, progress=None):
     """Re-run the session from seeded parts of the best plan so far: the later scans of a session are chosen
     knowing what the earlier ones measured, so dropping some (10-40%, never the first) and scanning on from
     the rest can need fewer. A re-planned session is kept when it meets the target at no more cost (equal
@@ -334,6 +335,9 @@ def _replan(session, result, state, graph, threshold, deadline, seed, rounds, co
         if time.perf_counter() > deadline or len(best.selected) < 3:
             break
         done += 1
+        if progress is not None:
+            # Below 1: a bar redraws at most ten times a second, and ends its line only when the stage ends.
+            progress(0.99, f"{len(best.selected)} views, re-planning {done}/{rounds}")
         current = list(best.selected)
         k = max(1, int(round((len(current) - 1) * rng.uniform(0.1, 0.4))))
         drop = set((1 + rng.choice(len(current) - 1, size=k, replace=False)).tolist())
