@@ -161,6 +161,8 @@ class EmbreeRayCaster:
         self._scene = rtcore_scene.EmbreeScene()
         scaled = ((vertices - self._origin) * self._scale).astype(np.float32)
         TriangleMesh(self._scene, scaled[np.asarray(faces)])
+        # Embree builds its tree at the first query: here, before any thread shares the scene.
+        self._scene.run(np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
         self._threads = None
 
     def _run(self, origins, directions, max_distance, trace, unit=False):
