@@ -402,15 +402,23 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     s2 = np.einsum("ij,ij->i", n, centre[idx]) - d
     r1, r2 = cell_radius[idx], radius[idx]
     apart = ((s1 > r1) & (s2 < -(r2 + eps))) | ((s1 < -r1) & (s2 > r2 + eps))
-    cos_t = np.abs(np.einsum("ij,ij->i", n, unit))
-    along = dist / length[idx]                                   # the crossing's place on the axis, 0..1
+    n_dot = np.einsum("ij,ij->i", n, unit)
+    cos_t = np.abs(n_dot)
+    # Where the axis crosses the hit triangle's plane, in float64 from the plane itself (the caster's hit
+    # distance may be float32); between the ends when `apart`.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross_t = np.where(cos_t > 0, -s1 / n_dot, dist)
+    along = cross_t / length[idx]                                # the crossing's place on the axis, 0..1
     slack = (r1 + r2) / length[idx]
     lam = np.clip(along + np.where(r2 >= r1, slack, -slack), 0.0, 1.0)
     shaft = (1 - lam) * r1 + lam * r2
     # The boundary distances only where the cheap tests leave a proof possible: they cost the most.
     maybe = np.flatnonzero(apart & (cos_t > 0))
-    crossing = origin[idx[maybe]] + dist[maybe, None] * unit[maybe]
-    out[idx[maybe]] = region_fits(occluders, crossing, face[maybe], shaft[maybe] / cos_t[maybe])
+    crossing = origin[idx[maybe]] + cross_t[maybe, None] * unit[maybe]
+    # A crossing must lie inside the region by the shaft's radius and a hair more (1% of eps), so that no
+    # rounding of the hit or the plane lets a segment pass at the region's very edge.
+    need = shaft[maybe] / cos_t[maybe] + 0.01 * eps
+    out[idx[maybe]] = region_fits(occluders, crossing, face[maybe], need)
     return out, blocked
 
 
