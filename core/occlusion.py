@@ -79,10 +79,13 @@ class Occluders:
         # surface); only the triangles that share a plane with others are cut into pieces and joined.
         shared = np.flatnonzero(members[plane] > 1)
         alone = np.flatnonzero(members[plane] == 1)
-        edge = _plane_line_edges(mesh.vertices, f[shared], normal[shared], plane[shared], scale)
+        # Lines keyed from the box's corner too (int64 keys wherever the mesh is); the pieces moved back.
+        corner = mesh.bbox_min
+        edge = _plane_line_edges(mesh.vertices - corner, f[shared], normal[shared], plane[shared], scale)
         a, b, piece_face, e, pc, point_t = _elementary_pieces(edge, KEY_QUANTUM * scale)
         region = _components(m, shared[a], shared[b])
         piece_owner, p0, p1 = _merged_boundary(edge, region[shared], piece_face, e, pc, point_t)
+        p0, p1 = p0 + corner, p1 + corner
         tri = mesh.vertices[f[alone]]
         owner = np.concatenate([piece_owner, np.repeat(region[alone], 3)])
         starts = np.concatenate([p0, tri.reshape(-1, 3)])
@@ -96,7 +99,8 @@ def plane_groups(mesh):
     """(plane (m,) int64, area (g,) float64): the faces grouped by their plane (normal and offset keyed to
     KEY_QUANTUM; the same orientation), and each group's area."""
     normal = mesh.face_normals
-    offset = np.einsum("ij,ij->i", normal, mesh.vertices[mesh.faces[:, 0]])
+    # Offsets from the box's corner: within a diagonal, so the keys stay far inside int64 wherever the mesh is.
+    offset = np.einsum("ij,ij->i", normal, mesh.vertices[mesh.faces[:, 0]] - mesh.bbox_min)
     scale = max(float(mesh.diagonal), 1e-300)
     rows = np.column_stack([np.round(normal / KEY_QUANTUM), np.round(offset / (KEY_QUANTUM * scale))])
     plane = _row_labels(rows.astype(np.int64))[0]
@@ -170,6 +174,10 @@ def _plane_line_edges(vertices, faces, normal, plane, scale):
     else:
         key = face
     side = np.sign(np.einsum("ij,ij->i", np.cross(u, vertices[ic] - pa), normal[face]))
+    # A sliver whose edges key to one line has no side: its edges join nothing and bound its region.
+    if len(key):
+        label = _row_labels(np.column_stack([face, key]))[0]
+        side[np.bincount(label)[label] > 1] = 0
     t0, t1 = np.minimum(ta, tb), np.maximum(ta, tb)
     start = np.where((ta <= tb)[:, None], pa, pb)
     keep = length > 0                     # a sliver's edges (side 0) join nothing and stay its boundary
@@ -208,7 +216,7 @@ def _elementary_pieces(edge, tolerance):
     runs = np.diff(np.r_[starts, len(piece)])
     pair = starts[runs == 2]
     ea, eb = owner[pair], owner[pair + 1]
-    opposite = edge["side"][ea] * edge["side"][eb] < 0
+    opposite = (edge["side"][ea] * edge["side"][eb] < 0) & (edge["face"][ea] != edge["face"][eb])
     shared = np.zeros(len(piece), dtype=bool)
     shared[pair[opposite]] = shared[pair[opposite] + 1] = True
     e, pc = owner[~shared], piece[~shared]

@@ -320,3 +320,20 @@ def test_the_boundary_raster_decides_as_the_distance_to_every_boundary_edge():
     for need in (truth * rng.uniform(0.5, 1.5, len(x)), truth + 1e-6, truth - 1e-6, np.full(len(x), 0.3)):
         np.testing.assert_array_equal(occlusion.region_fits(occ, x, face, need), truth >= need)
     assert len(occ.rasters) >= 2                       # the two wall faces at least
+
+
+def test_a_sliver_whose_edges_lie_on_one_line_proves_nothing():
+    """A triangle 1e-11 high (kept by the cleaning), sharing its plane with a square: its three edges key to
+    one line, and none may pair with another of its own, so its boundary is all of it and a wide shaft
+    through it is not proven hidden (found in review: its long and short edges had joined)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 1e-11, 0], [10, 0, 0], [11, 0, 0], [11, 1, 0], [10, 1, 0]], float)
+    mesh = TargetMesh.from_arrays(v, np.array([[0, 1, 2], [3, 4, 5], [3, 5, 6]]), name="sliver")
+    assert len(mesh.faces) == 3
+    occ = mesh.occluders
+    sliver = int(np.flatnonzero(np.isclose(mesh.vertices[mesh.faces].mean(axis=1)[:, 0], 1.0))[0])
+    assert occlusion.region_margin(occ, np.array([[0.5, 1e-12, 0.0]]), np.array([sliver]))[0] < 1e-9
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    hidden, blocked = occlusion.hidden_blocks(occ, caster, np.array([[0.5, 1e-12, 5.0]]), np.array([0.0]),
+                                              np.array([[0.5, 1e-12, -5.0]]), np.array([0.4]), mesh.epsilon)
+    assert not hidden[0]
+    assert segments_free(caster, np.array([[0.5, 1e-12, 5.0]]), np.array([[0.5, 0.35, -5.0]]), mesh.epsilon)[0]
