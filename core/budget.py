@@ -112,9 +112,9 @@ RASTER_BYTES = 4 * occlusion.MAX_RASTERS * occlusion.RASTER_CELLS ** 2
 # The hierarchical proofs (measurability.auto_method picks them on the BVH tree at scale): the distance bound,
 # the triangle tree and each sample's clearance with their temporaries, measured 200-270 MB above culling on
 # the bunny at 2,000^2 to 10,000^2 (benchmarks/hierarchical.py's +MB); and a float32 stop per (position,
-# patch of 8), taken as v x s / 8.
+# patch of about 8 samples: s / 6.3 patches measured on a sphere), taken as v x s / 6.
 HIERARCHICAL_BYTES = 320 * MB
-HIERARCHICAL_BLOCK_SHARE = 4 / 8
+HIERARCHICAL_BLOCK_SHARE = 4 / 6
 # Assembling the matrix: the lists and their concatenation (8 + 8), from_pairs' int64 keys and their
 # temporaries (8 + 8) and the int32 result (4).
 ASSEMBLY_PAIR_BYTES = 36

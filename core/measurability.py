@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -504,8 +504,11 @@ def compute_cell(samples: SurfaceSamples, candidates: Candidates, cell, sensor: 
     e.g. probes the cells repeat for positions they share with none).
     """
     start, stop = cell
-    part = Candidates(candidates.position[start:stop], candidates.direction[start:stop], candidates.up[start:stop],
-                      candidates.method, candidates.standoff, candidates.layout)
+    if method == "auto":
+        # The whole problem's choice, so that every cell runs the same method.
+        method = auto_method(getattr(caster, "name", ""), len(samples.points), len(candidates), mesh is not None)
+    part = replace(candidates, position=candidates.position[start:stop], direction=candidates.direction[start:stop],
+                   up=candidates.up[start:stop], connecting=0)
     return compute(samples, part, sensor, caster, eps, mesh=mesh, method=method, **kwargs)
 
 

@@ -69,7 +69,8 @@ def test_the_hierarchical_proofs_count_where_the_bvh_tree_takes_them():
         assert measurability.auto_method("bvh", s, v, with_mesh=False) == "culling"
         extra = budget.stage_bytes(bvh, s, v, 70_000, 0.1 * s * v)["measurability"] - \
             budget.stage_bytes(embree, s, v, 70_000, 0.1 * s * v)["measurability"]
-        assert extra == (budget.HIERARCHICAL_BYTES + budget.HIERARCHICAL_BLOCK_SHARE * s * v if proofs else 0)
+        assert extra == pytest.approx(budget.HIERARCHICAL_BYTES + budget.HIERARCHICAL_BLOCK_SHARE * s * v
+                                      if proofs else 0)
 
 
 @pytest.mark.parametrize("solver", ["greedy", "registration-greedy", "best", "exact"])
