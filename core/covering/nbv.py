@@ -301,8 +301,8 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
 
     result, state, cut_short = session(report=progress)
     if result.target_met and replan_rounds > 0:
-        result, state, rounds = _replan(session, result, state, graph, threshold, deadline, seed, replan_rounds,
-                                        costs, progress)
+        result, state, rounds = _replan(session, result, state, graph, deadline, seed, replan_rounds, costs,
+                                        progress)
         result.replan_rounds = rounds
     covered_share = state.covered_weight / max(state.coverable_weight, 1e-300)
     if cut_short and not result.target_met:
@@ -315,7 +315,7 @@ def nbv(matrix: SparseBoolMatrix, weights, densities, target_coverage: float = 1
     return finished(result, state, t0, graph)
 
 
-def _replan(session, result, state, graph, threshold, deadline, seed, rounds, costs, progress=None):
+def _replan(session, result, state, graph, deadline, seed, rounds, costs, progress=None):
     """Re-run the session from seeded parts of the best plan so far: the later scans of a session are chosen
     knowing what the earlier ones measured, so dropping some (10-40%, never the first) and scanning on from
     the rest can need fewer. A re-planned session is kept when it meets the target at no more cost (equal
@@ -342,10 +342,9 @@ def _replan(session, result, state, graph, threshold, deadline, seed, rounds, co
         k = max(1, int(round((len(current) - 1) * rng.uniform(0.1, 0.4))))
         drop = set((1 + rng.choice(len(current) - 1, size=k, replace=False)).tolist())
         rest = [c for i, c in enumerate(current) if i not in drop]
-        if len(rest) > 1 and not graph.complete:
-            earlier = np.tril(graph.sigma(rest) >= threshold, k=-1)
-            if not earlier[1:].any(axis=1).all():
-                continue
+        if not graph.complete and not all(np.isin(graph.neighbours_of(j), rest[:i]).any()
+                                          for i, j in enumerate(rest) if i):
+            continue                      # a view of the rest no longer registers with an earlier one
         trial, trial_state, cut_short = session(rest, dict(zip(best.selected, best.bridges)))
         if cut_short or not trial.target_met:
             continue

@@ -87,6 +87,15 @@ def no_egl(proc):
     assert "Saved:" not in proc.stdout          # the render's line naming the hidden temporary file
 
 
+def stations_seen(d, doc):
+    """(camera note, image, (k,) bool): the overview's camera, its pixels, and whether each view's station
+    has a marker where the camera projects it."""
+    camera = note(d / "overview.png")
+    image = read_png(d / "overview.png")
+    stations = np.array([v["position"] for v in doc["views"]])
+    return camera, image, np.array([marker_near(image, p) for p in project(camera, stations)])
+
+
 @pytest.fixture(scope="module")
 def room(tmp_path_factory):
     """A furnished room planned with a tls: its plan, overview and map."""
@@ -143,13 +152,10 @@ def test_room_map_scale_bar_is_as_long_as_it_says(room):
 
 def test_room_overview_shows_every_station_from_above_through_the_cut_ceiling(room):
     d, doc, _ = room
-    camera = note(d / "overview.png")
-    image = read_png(d / "overview.png")
+    camera, image, seen = stations_seen(d, doc)
     assert camera["scan_planner_picture"] == "overview" and camera["cut_height"] < ROOM[1][2]
     assert np.array(camera["matrix_world"])[2, 2] > 0.5              # looking down: the camera's +Z points up
-    stations = np.array([v["position"] for v in doc["views"]])
-    seen = [marker_near(image, p) for p in project(camera, stations)]
-    assert all(seen), seen
+    assert seen.all(), seen
 
 
 @pytest.fixture(scope="module")
@@ -163,10 +169,7 @@ def suzanne(tmp_path_factory):
 def test_render_shows_each_scanner_as_a_marker(suzanne):
     d, doc, proc = suzanne
     no_egl(proc)
-    camera = note(d / "overview.png")
-    image = read_png(d / "overview.png")
-    stations = np.array([v["position"] for v in doc["views"]])
-    seen = np.array([marker_near(image, p) for p in project(camera, stations)])
+    camera, image, seen = stations_seen(d, doc)
     # Around an object a scanner can stand behind it from the overview's side: nearly all show.
     assert seen.mean() >= 0.8, seen
     # The frustum outlines: the middle of the edges from a scanner to its frustum's corners, at the depth drawn.
