@@ -14,6 +14,7 @@ class BVHRayCaster:
     """
 
     name = "bvh"
+    thread_safe = False         # every ray is a Python call holding the GIL: threads would only take turns
 
     def __init__(self, vertices, faces):
         self.tree = BVHTree.FromPolygons(np.asarray(vertices, dtype=np.float64).tolist(),

@@ -191,6 +191,8 @@ class Shape:
         unknown: FOOTPRINT_SPARSE_SHARE, the most the sparse path takes)
     cast_bytes : float, bytes of one ray-casting call's working set beyond the rays (numpy backend)
     caster : str, the ray caster's name ('bvh': the measurability's proofs at scale, measurability.auto_method)
+    thread_safe : bool, the caster may be shared between threads (the measurability's view cells then run on
+        measurability.workers_for threads, each with its own loop's working set)
     """
 
     method: str
@@ -200,6 +202,7 @@ class Shape:
     footprint_share: float = FOOTPRINT_SPARSE_SHARE
     cast_bytes: float = 0.0
     caster: str = ""
+    thread_safe: bool = False
 
 
 @dataclass(frozen=True)
@@ -260,9 +263,10 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
         + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES) + RASTER_BYTES
     if measurability.auto_method(shape.caster, s, v, with_mesh=True) == "hierarchical":
         states += HIERARCHICAL_BYTES + HIERARCHICAL_BLOCK_SHARE * v * s
+    loops = measurability.workers_for(shape.thread_safe, s, v) * (MEASURE_LOOP_BYTES + shape.cast_bytes)
     out["measurability"] = kept_samples + kept_views + max(
         PATCH_BUILD_BYTES * s,
-        PATCH_BYTES * s + MEASURE_LOOP_BYTES + shape.cast_bytes + LOOP_PAIR_BYTES * nnz + states,
+        PATCH_BYTES * s + loops + LOOP_PAIR_BYTES * nnz + states,
         PATCH_BYTES * s + ASSEMBLY_PAIR_BYTES * nnz + states)      # the states live until the matrix is made
 
     matrix = MATRIX_PAIR_BYTES * nnz + MATRIX_COLUMN_BYTES * v
@@ -569,7 +573,7 @@ def shape_of(settings, caster=None, footprint_share: float = FOOTPRINT_SPARSE_SH
         cast = NUMPY_CAST_ENTRY_BYTES * float(getattr(caster, "chunk", 2_000_000))
     return Shape(method=settings.method, solver=settings.solver, threshold=float(settings.registration_threshold),
                  footprint=settings.sensor.fov is not None, footprint_share=footprint_share, cast_bytes=cast,
-                 caster=str(getattr(caster, "name", "")))
+                 caster=str(getattr(caster, "name", "")), thread_safe=bool(getattr(caster, "thread_safe", False)))
 
 
 def format_bytes(n: float) -> str:

@@ -29,13 +29,18 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
 
 No dense views x samples float array is ever built. The work splits into cells of views
 (`view_cells`), each a pure function of (mesh, samples, its views, sensor) (`compute_cell`), whose results
-`combine` side by side into the whole matrix: what a distributed engine would hand out.
+`combine` side by side into the whole matrix: what a distributed engine would hand out. On this machine
+`compute_parallel` hands them to a thread on every core (numpy and Embree release the GIL; Blender's BVH
+tree, one Python call a ray, stays on one).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -51,6 +56,8 @@ from .sparse import SparseBoolMatrix, hstack
 from .triangle_tree import TriangleTree
 
 
+# Culling's patches: about this many samples each.
+CULLING_PATCH_SIZE = 32
 # The occlusion proofs split patches into octants when patches hold at least this many samples (median): on a
 # surface an octant keeps about a quarter of them, enough that a proof saves more rays than its probe costs.
 SPLIT_PATCHES_OF = 12
@@ -247,6 +254,12 @@ PROOF_VOXEL = 0.25
 # where their stop per (position, patch) would outgrow the block states' bound.
 HIERARCHICAL_MIN_PAIRS = 10_000_000
 HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
+# Threads: from this many (sample, candidate) pairs on, the views are evaluated in view cells, this many cells
+# a worker (for balance: views differ in cost), on up to MAX_WORKERS threads (numpy and Embree release the GIL,
+# so the cells' work runs on all cores; floor of rooms 20,000 x 3,000 on Embree, 2 cores: 1.87x).
+PARALLEL_MIN_PAIRS = 2_000_000
+CELLS_PER_WORKER = 4
+MAX_WORKERS = 8
 
 
 def _proven_stops(field, patches, emitter, patch):
@@ -310,10 +323,18 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     return "culling"
 
 
+def workers_for(thread_safe: bool, samples: int, candidates: int) -> int:
+    """Threads for a matrix of this size: all cores (up to MAX_WORKERS) from PARALLEL_MIN_PAIRS pairs on, when
+    the caster may be shared between threads (its `thread_safe`); else one."""
+    if not thread_safe or samples * candidates < PARALLEL_MIN_PAIRS:
+        return 1
+    return max(1, min(MAX_WORKERS, os.cpu_count() or 1))
+
+
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
-            mesh=None, method: str = "culling") -> SparseBoolMatrix:
+            mesh=None, method: str = "culling", workers: int | None = None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -332,6 +353,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         behind one planar occluder are proven hidden by one probe ray each (core/occlusion.py)
     method : "culling", or "hierarchical" (needs `mesh`): (emitter, patch) blocks are also proven visible
         without rays where their shaft is empty (core/visibility_proofs.py); "auto": `auto_method`'s choice
+    workers : threads, each evaluating view cells in turn (`compute_parallel`); None: `workers_for`'s choice
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
@@ -343,8 +365,14 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         raise ValueError(f"unknown measurability method {method!r} (auto, culling, hierarchical)")
     if method == "hierarchical" and mesh is None:
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
+    if workers is None:
+        workers = workers_for(getattr(caster, "thread_safe", False), s, v)
+    if workers > 1 and v > 1:
+        return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
+                                progress=progress, should_cancel=should_cancel, block_entries=block_entries,
+                                chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method)
     proofs = method == "hierarchical"
-    patches = build_patches(p, n, samples.weights, target_size=PROOF_PATCH_SIZE if proofs else 32)
+    patches = build_patches(p, n, samples.weights, target_size=PROOF_PATCH_SIZE if proofs else CULLING_PATCH_SIZE)
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
@@ -509,7 +537,68 @@ def compute_cell(samples: SurfaceSamples, candidates: Candidates, cell, sensor: 
         method = auto_method(getattr(caster, "name", ""), len(samples.points), len(candidates), mesh is not None)
     part = replace(candidates, position=candidates.position[start:stop], direction=candidates.direction[start:stop],
                    up=candidates.up[start:stop], connecting=0)
+    kwargs.setdefault("workers", 1)
     return compute(samples, part, sensor, caster, eps, mesh=mesh, method=method, **kwargs)
+
+
+def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
+                     workers: int, progress=None, should_cancel=None, check_pairs=None, **kwargs) -> SparseBoolMatrix:
+    """`compute` over view cells (`view_cells`, CELLS_PER_WORKER a worker) on `workers` threads: the same matrix.
+
+    Progress and the pair budget (`check_pairs`) see all cells' views and pairs together. The first error
+    in any cell (a cancel, the budget) stops the others at their next check and is raised once they have
+    stopped. The stats add up the cells' work (their seconds_* are the threads' seconds together); "seconds"
+    is the wall time, "workers" and "view_cells" say how it was cut.
+    """
+    t0 = time.perf_counter()
+    v = len(candidates)
+    cells = view_cells(candidates, -(-v // (CELLS_PER_WORKER * workers)))
+    lock = threading.Lock()
+    done = [0.0] * len(cells)          # views done per cell
+    found = [0] * len(cells)           # measurable pairs found per cell
+    failure = []
+
+    def stopped():
+        return bool(failure) or (should_cancel is not None and should_cancel())
+
+    def run(i):
+        start, stop = cells[i]
+
+        def cell_progress(fraction, text):
+            with lock:
+                done[i] = fraction * (stop - start)
+                total = sum(done)
+                if progress is not None:
+                    progress(total / v, f"{int(total)}/{v} views")
+
+        def cell_pairs(pairs, views_done, views):
+            with lock:
+                found[i] = pairs
+                done[i] = max(done[i], float(views_done))
+                if check_pairs is not None:
+                    check_pairs(sum(found), int(sum(done)), v)
+
+        try:
+            return compute_cell(samples, candidates, cells[i], sensor, caster, eps, progress=cell_progress,
+                                should_cancel=stopped, check_pairs=cell_pairs, workers=1, **kwargs)
+        except BaseException as error:
+            with lock:
+                failure.append(error)
+            raise
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(run, i) for i in range(len(cells))]
+        parts = []
+        for future in futures:
+            try:
+                parts.append(future.result())
+            except BaseException:
+                parts.append(None)
+    if failure:
+        raise failure[0]
+    matrix = combine(parts)
+    matrix.stats.update(seconds=time.perf_counter() - t0, workers=workers, view_cells=len(cells))
+    return matrix
 
 
 def combine(parts) -> SparseBoolMatrix:

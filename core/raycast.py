@@ -41,10 +41,13 @@ def segments_free(caster, sensor_positions, points, eps: float):
     free : (n,) bool
     """
     w = points - sensor_positions
-    length = np.linalg.norm(w, axis=1)
+    length = np.sqrt(np.einsum("ij,ij->i", w, w))
     limit = length - eps
-    free = np.ones(len(points), dtype=bool)
     todo = limit > 0
+    if todo.all():                          # the usual case: no copies of the rays
+        w /= length[:, None]
+        return ~blocked(caster, sensor_positions, w, limit)
+    free = np.ones(len(points), dtype=bool)
     if todo.any():
         free[todo] = ~blocked(caster, sensor_positions[todo], w[todo] / length[todo, None], limit[todo])
     return free
@@ -78,6 +81,7 @@ class NumpyRayCaster:
     """
 
     name = "numpy"
+    thread_safe = True          # no state changes after construction: measurability may share it between threads
 
     def __init__(self, vertices, faces, chunk: int = 2_000_000):
         tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
@@ -147,6 +151,7 @@ class EmbreeRayCaster:
     """
 
     name = "embree"
+    thread_safe = True          # queries on a committed scene; embreex releases the GIL
 
     def __init__(self, vertices, faces):
         ok, message = embree_status()

@@ -1,5 +1,7 @@
 """Blender's BVH tree, Embree and the numpy reference caster give the same matrix on a real mesh."""
 
+import os
+
 import bpy
 import numpy as np
 
@@ -44,8 +46,9 @@ def test_bvh_first_hit_distances(ext):
 
 def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matrix(ext, empty_scene, monkeypatch):
     """`compute(method="auto")`, as the planner calls it: on Blender's BVH tree from HIERARCHICAL_MIN_PAIRS
-    on (lowered here to this small case) the hierarchical proofs, with culling's matrix and fewer rays; on
-    Embree culling."""
+    on (lowered here to this small case) the hierarchical proofs, with culling's matrix and fewer rays, on
+    one thread (every ray holds the GIL); on Embree culling, on every core from PARALLEL_MIN_PAIRS (lowered
+    too)."""
     target = module(ext, "addon.target")
     bvh = module(ext, "addon.raycast_bvh")
     core = lambda name: module(ext, f"core.{name}")   # noqa: E731
@@ -57,12 +60,16 @@ def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matri
     cands = core("candidates").generate("normal-offset", mesh, sensor, 200, seed=1)
     caster = bvh.BVHRayCaster(mesh.vertices, mesh.faces)
     monkeypatch.setattr(measurability, "HIERARCHICAL_MIN_PAIRS", len(samples) * len(cands))
+    monkeypatch.setattr(measurability, "PARALLEL_MIN_PAIRS", 1)
     auto = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="auto")
     culling = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="culling")
     assert auto.stats["method"] == "hierarchical" and culling.stats["method"] == "culling"
+    assert "workers" not in auto.stats and measurability.workers_for(caster.thread_safe, 10**6, 10**6) == 1
     np.testing.assert_array_equal(auto.indptr, culling.indptr)
     np.testing.assert_array_equal(auto.indices, culling.indices)
     assert auto.stats["segments_proven"] > 0 and auto.stats["rays_cast"] < culling.stats["rays_cast"]
     embree = core("raycast").EmbreeRayCaster(mesh.vertices, mesh.faces)
     on_embree = measurability.compute(samples, cands, sensor, embree, mesh.epsilon, mesh=mesh, method="auto")
     assert on_embree.stats["method"] == "culling"
+    cores = min(measurability.MAX_WORKERS, os.cpu_count() or 1)
+    assert on_embree.stats.get("workers", 1) == cores

@@ -73,6 +73,22 @@ def test_the_hierarchical_proofs_count_where_the_bvh_tree_takes_them():
                                       if proofs else 0)
 
 
+def test_each_measurability_thread_counts_its_own_working_set():
+    """With a caster threads may share, the view cells run on measurability.workers_for threads from
+    PARALLEL_MIN_PAIRS on: the estimate counts a loop's working set (and the numpy caster's chunk) for each."""
+    shared = budget.Shape(method="tripod-grid", solver="registration-greedy", threshold=0.2, caster="numpy",
+                          cast_bytes=3e8, thread_safe=True)
+    alone = budget.Shape(method="tripod-grid", solver="registration-greedy", threshold=0.2, caster="numpy",
+                         cast_bytes=3e8)
+    for s, v in ((500, 500), (2000, 3000), (20_000, 3000)):
+        workers = measurability.workers_for(True, s, v)
+        assert workers == (1 if s * v < measurability.PARALLEL_MIN_PAIRS else
+                           min(measurability.MAX_WORKERS, os.cpu_count() or 1))
+        extra = budget.stage_bytes(shared, s, v, 700, 0.2 * s * v)["measurability"] - \
+            budget.stage_bytes(alone, s, v, 700, 0.2 * s * v)["measurability"]
+        assert extra == pytest.approx((workers - 1) * (budget.MEASURE_LOOP_BYTES + 3e8))
+
+
 @pytest.mark.parametrize("solver", ["greedy", "registration-greedy", "best", "exact"])
 @pytest.mark.parametrize("method", ["normal-offset", "view-sphere", "tripod-grid"])
 def test_the_estimate_is_monotone_in_every_size(method, solver):

@@ -285,6 +285,57 @@ def test_view_cells_are_independent_and_combine_to_the_whole_matrix(method):
     assert joined.stats["candidates"] == len(cands) and joined.stats["pairs_measurable"] == whole.nnz
 
 
+@pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
+                                                 ("phase-shift-tls", "tripod-grid")])
+def test_threads_give_the_independent_evaluation(sensor_name, method):
+    """View cells on three threads (with the mesh's probes, in small chunks): the reference's matrix, and
+    the stats say how the work was cut."""
+    mesh = TargetMesh.from_arrays(*two_blocks()) if method == "normal-offset" else two_rooms_behind_a_wall()
+    sensor = preset(sensor_name)
+    samples = sample_surface(mesh, 300, seed=3)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate(method, mesh, sensor, 60, seed=3, caster=caster)
+    m = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, workers=3, block_entries=97,
+                chunk_pairs=301)
+    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
+                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    assert expected.sum() > 500
+    assert (m.to_dense() != expected).sum() == 0
+    assert m.stats["workers"] == 3 and m.stats["view_cells"] >= 6
+    assert m.stats["candidates"] == len(cands) and m.stats["pairs_measurable"] == expected.sum()
+
+
+def test_threads_report_progress_in_order_and_stop_at_the_first_error():
+    """Progress over all cells only grows and ends at 1; a cell whose pairs pass the budget stops the others
+    and its own error is raised (not the cancel it caused); a cancel stops every cell."""
+    from core.errors import PlanCancelled, PlanTooLarge
+    mesh = two_rooms_behind_a_wall()
+    sensor = preset("phase-shift-tls")
+    samples = sample_surface(mesh, 400, seed=1)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    cands = generate("tripod-grid", mesh, sensor, 48, seed=1, caster=caster)
+    seen = []
+    whole = compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500,
+                    progress=lambda f, text: seen.append(f))
+    assert len(seen) > 10 and all(b >= a for a, b in zip(seen, seen[1:])) and seen[-1] == pytest.approx(1.0)
+
+    totals = []
+
+    def budget(found, views_done, views):
+        totals.append((found, views_done, views))
+        if found > whole.nnz // 2:
+            raise PlanTooLarge(f"passed {found} pairs after {views_done} of {views} candidates")
+
+    with pytest.raises(PlanTooLarge, match=f"of {len(cands)} candidates"):
+        compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500, check_pairs=budget)
+    # The budget saw the pairs of all cells together, never more views than there are.
+    assert max(t[0] for t in totals) > whole.nnz // 2 and all(t[1] <= len(cands) for t in totals)
+    calls = []
+    with pytest.raises(PlanCancelled):
+        compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500,
+                should_cancel=lambda: calls.append(1) or len(calls) > 5)
+
+
 def test_view_cells_keep_the_rolls_of_a_position_together():
     mesh = TargetMesh.from_arrays(*two_blocks(), name="blocks")
     cands = generate("normal-offset", mesh, preset("desktop-triangulation"), 120, seed=0)
