@@ -70,6 +70,17 @@ def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
+def _norm(x):
+    """(k,) lengths of the rows of x (k, 3) (np.linalg.norm's generality costs several times more)."""
+    return np.sqrt(np.einsum("ij,ij->i", x, x))
+
+
+def _cross(x, y):
+    """(k, 3) row-wise cross products (np.cross's generality costs several times more)."""
+    return np.stack([x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1], x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2],
+                     x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]], axis=1)
+
+
 def camera_positions(sensor: Sensor, position, direction, up):
     """(n, 3) triangulation camera positions o + baseline * r, r = a x u."""
     return position + float(sensor.baseline) * np.cross(direction, up)
@@ -90,29 +101,29 @@ def pair_constraints(sensor: Sensor, p, n, o, a, u, margin: float | None = None)
     ok : (k,) bool
     """
     w = p - o
-    d = np.linalg.norm(w, axis=1)
+    d = _norm(w)
     lo, hi = map(float, sensor.range)
     cos_max = math.cos(math.radians(float(sensor.max_incidence)))
     with np.errstate(divide="ignore", invalid="ignore"):
         cos_phi = -_dot(n, w) / d
     if sensor.type == "tls":
         ok = (d >= lo) & (d <= hi)
-        top, bottom = map(float, sensor.vertical_fov)
+        top, bottom = (math.radians(float(x)) for x in sensor.vertical_fov)
+        # The zenith angle in [top, 180 - bottom], compared as its cosine (arccos decreases).
         with np.errstate(divide="ignore", invalid="ignore"):
-            theta = np.degrees(np.arccos(np.clip(w[:, 2] / d, -1.0, 1.0)))
-        ok &= (theta >= top) & (theta <= 180.0 - bottom)
+            cos_zenith = np.clip(w[:, 2] / d, -1.0, 1.0)
+        ok &= (cos_zenith <= math.cos(top)) & (cos_zenith >= math.cos(math.pi - bottom))
     else:
         z = _dot(w, a)
         ok = (z >= lo) & (z <= hi)
         th, tv = (math.tan(x) for x in sensor.planning_half_angles(margin))
-        r = np.cross(a, u)
+        r = _cross(a, u)
         ok &= (np.abs(_dot(w, r)) <= z * th) & (np.abs(_dot(w, u)) <= z * tv)
     ok &= (cos_phi > 0) & (cos_phi >= cos_max)
     if sensor.type == "triangulation":
-        c = o + float(sensor.baseline) * np.cross(a, u)
-        wc = p - c
+        wc = w - float(sensor.baseline) * r
         with np.errstate(divide="ignore", invalid="ignore"):
-            cos_c = -_dot(n, wc) / np.linalg.norm(wc, axis=1)
+            cos_c = -_dot(n, wc) / _norm(wc)
         ok &= (cos_c > 0) & (cos_c >= cos_max)
     if sensor.min_density:
         with np.errstate(divide="ignore", invalid="ignore"):

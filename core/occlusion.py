@@ -285,7 +285,8 @@ def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
             w = x[owner] - e0
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = np.clip(np.nan_to_num(np.einsum("ij,ij->i", w, d) / np.einsum("ij,ij->i", d, d)), 0.0, 1.0)
-            dist = np.linalg.norm(w - t[:, None] * d, axis=1)
+            w -= t[:, None] * d
+            dist = np.sqrt(np.einsum("ij,ij->i", w, w))
             some = c > 0                         # the entries of each point are one run: a reduceat per chunk
             part = out[i:j]
             part[some] = np.minimum.reduceat(dist, first[some])
