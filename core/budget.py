@@ -259,11 +259,13 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
     out["candidates"] = kept_samples + cand + shape.cast_bytes
 
     kept = kept_samples + kept_views + PATCH_BYTES * s
+    measure_method = measurability.auto_method(shape.caster, s, v, with_mesh=True)
     states = min(BLOCK_STATE_PATCH_SHARE * v * s, occlusion.MAX_BLOCK_STATES) \
         + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES) + RASTER_BYTES
-    if measurability.auto_method(shape.caster, s, v, with_mesh=True) == "hierarchical":
+    if measure_method == "hierarchical":
         states += HIERARCHICAL_BYTES + HIERARCHICAL_BLOCK_SHARE * v * s
-    loops = measurability.workers_for(shape.thread_safe, s, v) * (MEASURE_LOOP_BYTES + shape.cast_bytes)
+    loops = measurability.workers_for(shape.thread_safe, s, v, measure_method) \
+        * (MEASURE_LOOP_BYTES + shape.cast_bytes)
     out["measurability"] = kept_samples + kept_views + max(
         PATCH_BUILD_BYTES * s,
         PATCH_BYTES * s + loops + LOOP_PAIR_BYTES * nnz + states,

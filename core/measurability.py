@@ -334,10 +334,12 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     return "culling"
 
 
-def workers_for(thread_safe: bool, samples: int, candidates: int) -> int:
+def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = "culling") -> int:
     """Threads for a matrix of this size: all cores (up to MAX_WORKERS) from PARALLEL_MIN_PAIRS pairs on, when
-    the caster may be shared between threads (its `thread_safe`); else one."""
-    if not thread_safe or samples * candidates < PARALLEL_MIN_PAIRS:
+    the caster may be shared between threads (its `thread_safe`) and the method is culling; else one. (The
+    hierarchical proofs' fixed work, the distance bound and every sample's clearance, would be repeated by
+    every cell: bunny 2,000^2 on Embree 6.2 s on 2 threads against 3.2 s on one.)"""
+    if not thread_safe or method != "culling" or samples * candidates < PARALLEL_MIN_PAIRS:
         return 1
     return max(1, min(MAX_WORKERS, os.cpu_count() or 1))
 
@@ -377,7 +379,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     if method == "hierarchical" and mesh is None:
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
     if workers is None:
-        workers = workers_for(getattr(caster, "thread_safe", False), s, v)
+        workers = workers_for(getattr(caster, "thread_safe", False), s, v, method)
     if workers > 1 and v > 1:
         return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,

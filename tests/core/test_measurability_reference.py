@@ -1,5 +1,7 @@
 """The patch-culled measurability matrix against an independent evaluation of the contract (tests/reference.py)."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -303,6 +305,13 @@ def test_threads_give_the_independent_evaluation(sensor_name, method):
     assert (m.to_dense() != expected).sum() == 0
     assert m.stats["workers"] == 3 and m.stats["view_cells"] >= 6
     assert m.stats["candidates"] == len(cands) and m.stats["pairs_measurable"] == expected.sum()
+    # By itself, culling takes the cores from PARALLEL_MIN_PAIRS on; the hierarchical proofs never (every cell
+    # would repeat their fixed work), nor a caster that cannot be shared.
+    big = measurability.PARALLEL_MIN_PAIRS
+    assert measurability.workers_for(True, big, 1) == min(measurability.MAX_WORKERS, os.cpu_count() or 1)
+    assert measurability.workers_for(True, big - 1, 1) == 1
+    assert measurability.workers_for(True, big, 1, "hierarchical") == 1
+    assert measurability.workers_for(False, big, 1) == 1
 
 
 def test_threads_report_progress_in_order_and_stop_at_the_first_error():

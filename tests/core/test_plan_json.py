@@ -330,3 +330,25 @@ def test_written_plans_match_the_schema(written, tmp_path, name):
         assert on_disk["solver"]["lower_bound"] is not None
     if name == "distance":
         assert on_disk["solver"]["view_cost"]["home"] == [0.0, 0.0, 1.0]
+
+
+def test_the_plan_on_threads_is_the_plan_on_one(monkeypatch):
+    """The measurability's view cells on threads (PARALLEL_MIN_PAIRS lowered to this small case): the same
+    views, coverage and registration as on one thread, and the diagnostics say how the work was cut."""
+    from core import measurability
+    mesh = TargetMesh.from_arrays(*merge(box((-0.05, -0.05, 0.0), (0.05, 0.05, 0.06)),
+                                         box((-0.02, -0.02, 0.06), (0.03, 0.02, 0.1))), name="blocks")
+    settings = PlanSettings(sensor=preset("desktop-triangulation"), samples=300, candidates=150, seed=1)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    one = plan_scan(mesh, settings, caster).document
+    monkeypatch.setattr(measurability, "PARALLEL_MIN_PAIRS", 1)
+    monkeypatch.setattr(measurability.os, "cpu_count", lambda: 3)
+    threads = plan_scan(mesh, settings, caster).document
+    measured = threads["diagnostics"]["measurability"]
+    assert measured["workers"] == 3 and measured["view_cells"] == 3 * measurability.CELLS_PER_WORKER
+    assert "workers" not in one["diagnostics"]["measurability"]
+    assert measured["pairs_measurable"] == one["diagnostics"]["measurability"]["pairs_measurable"]
+    for key in ("views", "coverage", "registration"):
+        assert threads[key] == one[key]
+    drop_time = lambda solver: {k: v for k, v in solver.items() if k != "seconds"}   # noqa: E731
+    assert drop_time(threads["solver"]) == drop_time(one["solver"])
