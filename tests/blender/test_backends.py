@@ -42,6 +42,12 @@ def test_bvh_first_hit_distances(ext):
                                   np.array([[0, 0, -1.0], [0, 0, -1.0], [0, 0, -1.0]]), np.array([5.0, 0.5, 5.0]))
     np.testing.assert_allclose(dist[:1], [1.0])
     assert np.isinf(dist[1:]).all() and face.tolist() == [0, -1, -1]
+    # blocked: a hit closer than the limit (1.0 here), on both sides of it and unlimited.
+    origins = np.repeat([[0.2, 0.2, 1.0]], 5, axis=0)
+    down = np.repeat([[0, 0, -1.0]], 5, axis=0)
+    limits = np.array([0.5, 0.999, 1.001, 3.0, np.inf])
+    assert caster.blocked(origins, down, limits).tolist() == [False, False, True, True, True]
+    assert caster.blocked(np.array([[2.0, 2.0, 1.0]]), down[:1], np.array([np.inf])).tolist() == [False]
 
 
 def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matrix(ext, empty_scene, monkeypatch):
