@@ -40,7 +40,7 @@ import math
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -599,17 +599,22 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
                 failure.append(error)
             raise
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run, i) for i in range(len(cells))]
-        parts = []
-        for future in futures:
-            try:
-                parts.append(future.result())
-            except BaseException:
-                parts.append(None)
+    pool = ThreadPoolExecutor(max_workers=workers)
+    futures = [pool.submit(run, i) for i in range(len(cells))]
+    try:
+        wait(futures, return_when=FIRST_EXCEPTION)
+    except BaseException:
+        # Interrupted while waiting (Ctrl-C in a script): the cells stop at their next check.
+        failure.append(PlanCancelled("measurability interrupted"))
+        raise
+    finally:
+        if failure:
+            pool.shutdown(wait=True, cancel_futures=True)   # cells not started never start
+        else:
+            pool.shutdown(wait=True)
     if failure:
         raise failure[0]
-    matrix = combine(parts)
+    matrix = combine(future.result() for future in futures)
     matrix.stats.update(seconds=time.perf_counter() - t0, workers=workers, view_cells=len(cells))
     return matrix
 

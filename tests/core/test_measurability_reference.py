@@ -343,6 +343,20 @@ def test_threads_report_progress_in_order_and_stop_at_the_first_error():
     with pytest.raises(PlanCancelled):
         compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500,
                 should_cancel=lambda: calls.append(1) or len(calls) > 5)
+    # Ctrl-C while the main thread waits: KeyboardInterrupt, once every cell has stopped.
+    import _thread
+    import threading
+    before = threading.active_count()
+    pressed = []
+
+    def press(fraction, text):
+        if not pressed:
+            pressed.append(fraction)
+            _thread.interrupt_main()
+
+    with pytest.raises(KeyboardInterrupt):
+        compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500, progress=press)
+    assert threading.active_count() == before
 
 
 def test_view_cells_keep_the_rolls_of_a_position_together():
