@@ -334,6 +334,18 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     return "culling"
 
 
+def patches_for(samples: SurfaceSamples, method: str) -> Patches:
+    """The patches `compute` groups the samples into for `method` ("culling" or "hierarchical")."""
+    size = PROOF_PATCH_SIZE if method == "hierarchical" else CULLING_PATCH_SIZE
+    return build_patches(samples.points, samples.normals, samples.weights, target_size=size)
+
+
+def probes_worthwhile(mesh, patches: Patches) -> bool:
+    """Whether enough of the surface lies in planar regions a median patch's shaft could fit in
+    (PROBE_AREA_SHARE) for the occlusion probes to pay."""
+    return occlusion.could_hide(mesh, float(np.median(patches.radius))) >= PROBE_AREA_SHARE
+
+
 def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = "culling") -> int:
     """Threads for a matrix of this size: all cores (up to MAX_WORKERS) from PARALLEL_MIN_PAIRS pairs on, when
     the caster may be shared between threads (its `thread_safe`) and the method is culling; else one. (The
@@ -341,13 +353,22 @@ def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = 
     every cell: bunny 2,000^2 on Embree 6.2 s on 2 threads against 3.2 s on one.)"""
     if not thread_safe or method != "culling" or samples * candidates < PARALLEL_MIN_PAIRS:
         return 1
-    return max(1, min(MAX_WORKERS, os.cpu_count() or 1))
+    return max(1, min(MAX_WORKERS, cores()))
+
+
+def cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it, as in a container)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
-            mesh=None, method: str = "culling", workers: int | None = None) -> SparseBoolMatrix:
+            mesh=None, method: str = "culling", workers: int | None = None,
+            patches: Patches | None = None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -367,6 +388,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     method : "culling", or "hierarchical" (needs `mesh`): (emitter, patch) blocks are also proven visible
         without rays where their shaft is empty (core/visibility_proofs.py); "auto": `auto_method`'s choice
     workers : threads, each evaluating view cells in turn (`compute_parallel`); None: `workers_for`'s choice
+    patches : the samples' `patches_for(samples, method)`, when the caller has them (compute_parallel's cells
+        share one build)
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
@@ -385,15 +408,15 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,
                                 chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method)
     proofs = method == "hierarchical"
-    patches = build_patches(p, n, samples.weights, target_size=PROOF_PATCH_SIZE if proofs else CULLING_PATCH_SIZE)
+    if patches is None:
+        patches = patches_for(samples, method)
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
     shared_positions = len(positions) < v        # rolls of one position: their laser rays are shared
     cell_radius = float(sensor.baseline) if sensor.type == "triangulation" else 0.0
     prover = None
-    if mesh is not None and len(positions) * P <= occlusion.MAX_BLOCK_STATES and \
-            occlusion.could_hide(mesh, float(np.median(patches.radius))) >= PROBE_AREA_SHARE:
+    if mesh is not None and len(positions) * P <= occlusion.MAX_BLOCK_STATES and probes_worthwhile(mesh, patches):
         sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
         prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps)
     block = max(1, block_entries // max(P, 1))
@@ -566,6 +589,12 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
     t0 = time.perf_counter()
     v = len(candidates)
     cells = view_cells(candidates, -(-v // (CELLS_PER_WORKER * workers)))
+    # What every cell would build alike, built once: the patches, and the mesh's planes and regions (cached
+    # on the mesh) before the threads would race to make them.
+    kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"))
+    mesh = kwargs.get("mesh")
+    if mesh is not None and probes_worthwhile(mesh, kwargs["patches"]):
+        mesh.occluders
     lock = threading.Lock()
     done = [0.0] * len(cells)          # views done per cell
     found = [0] * len(cells)           # measurable pairs found per cell
@@ -579,7 +608,7 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
 
         def cell_progress(fraction, text):
             with lock:
-                done[i] = fraction * (stop - start)
+                done[i] = max(done[i], fraction * (stop - start))
                 total = sum(done)
                 if progress is not None:
                     progress(total / v, f"{int(total)}/{v} views")
@@ -600,18 +629,21 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
             raise
 
     pool = ThreadPoolExecutor(max_workers=workers)
-    futures = [pool.submit(run, i) for i in range(len(cells))]
+    futures = []
     try:
-        wait(futures, return_when=FIRST_EXCEPTION)
+        futures = [pool.submit(run, i) for i in range(len(cells))]
+        # In short waits: a blocking one could not take Ctrl-C (on Windows, or at all from interrupt_main).
+        while not failure and wait(futures, timeout=0.1, return_when=FIRST_EXCEPTION).not_done:
+            pass
     except BaseException:
         # Interrupted while waiting (Ctrl-C in a script): the cells stop at their next check.
         failure.append(PlanCancelled("measurability interrupted"))
         raise
     finally:
-        if failure:
-            pool.shutdown(wait=True, cancel_futures=True)   # cells not started never start
-        else:
-            pool.shutdown(wait=True)
+        pool.shutdown(wait=True, cancel_futures=bool(failure))   # after a failure, cells not started never start
+        # A thread interrupted while starting is not the pool's to join: wait for its cell too, so that
+        # nothing runs on once this returns or raises (a cancelled cell never counts as done for `wait`).
+        wait([future for future in futures if not future.cancelled()])
     if failure:
         raise failure[0]
     matrix = combine(future.result() for future in futures)

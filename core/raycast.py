@@ -18,6 +18,7 @@ without locating the hit. Backends:
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -168,7 +169,8 @@ class EmbreeRayCaster:
         TriangleMesh(self._scene, scaled[np.asarray(faces)])
         # Embree builds its tree at the first query: here, before any thread shares the scene.
         self._scene.run(np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
-        self._threads = None
+        # Threads start at the first query of more than one chunk (made here, not when two threads need it).
+        self._threads = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)))
 
     def _run(self, origins, directions, max_distance, trace, unit=False):
         """`trace(o, d, limit)` on the scaled float32 rays, chunk by chunk on the thread pool; the chunks'
@@ -183,9 +185,6 @@ class EmbreeRayCaster:
         chunks = [slice(s, s + EMBREE_CHUNK) for s in range(0, n, EMBREE_CHUNK)]
         if len(chunks) <= 1:
             return trace(o, d, limit)
-        if self._threads is None:
-            from concurrent.futures import ThreadPoolExecutor
-            self._threads = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)))
         parts = list(self._threads.map(lambda c: trace(o[c], d[c], limit[c]), chunks))
         if isinstance(parts[0], tuple):
             return tuple(np.concatenate(x) for x in zip(*parts))

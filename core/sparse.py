@@ -111,11 +111,16 @@ def stable_order(keys, bound: int) -> np.ndarray:
     return np.argsort(keys, kind="stable")
 
 
+# Stats that describe the problem or the run rather than count work: hstack keeps the first part's.
+SHARED_STATS = ("samples", "patches", "workers", "view_cells")
+
+
 def hstack(*parts: SparseBoolMatrix) -> SparseBoolMatrix:
     """The columns of each part in turn (the same rows), in one pass: O(total columns + entries).
 
     The stats add up the work of all (pairs tested, rays cast, seconds: a part's may count columns evaluated
-    and then left out), the first part's other entries kept; the counts of the result are its own.
+    and then left out), the first part's other entries (and SHARED_STATS) kept; the counts of the result are
+    its own.
     """
     if not parts:
         raise ValueError("hstack of no matrices")
@@ -124,7 +129,9 @@ def hstack(*parts: SparseBoolMatrix) -> SparseBoolMatrix:
     stats = dict(parts[0].stats)
     for m in parts[1:]:
         for key, value in m.stats.items():
-            if isinstance(value, (int, float)) and key in stats and key not in ("samples", "patches"):
+            if key not in stats:
+                stats[key] = value                  # work only a later part did (its probes, say)
+            elif isinstance(value, (int, float)) and key not in SHARED_STATS:
                 stats[key] = stats[key] + value
     stats["candidates"] = len(indptr) - 1
     stats["pairs_measurable"] = int(indptr[-1])

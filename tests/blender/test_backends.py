@@ -77,5 +77,5 @@ def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matri
     embree = core("raycast").EmbreeRayCaster(mesh.vertices, mesh.faces)
     on_embree = measurability.compute(samples, cands, sensor, embree, mesh.epsilon, mesh=mesh, method="auto")
     assert on_embree.stats["method"] == "culling"
-    cores = min(measurability.MAX_WORKERS, os.cpu_count() or 1)
+    cores = min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0)))
     assert on_embree.stats.get("workers", 1) == cores

@@ -83,7 +83,7 @@ def test_each_measurability_thread_counts_its_own_working_set():
     for s, v in ((500, 500), (2000, 3000), (20_000, 3000)):
         workers = measurability.workers_for(True, s, v)
         assert workers == (1 if s * v < measurability.PARALLEL_MIN_PAIRS else
-                           min(measurability.MAX_WORKERS, os.cpu_count() or 1))
+                           min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0))))
         extra = budget.stage_bytes(shared, s, v, 700, 0.2 * s * v)["measurability"] - \
             budget.stage_bytes(alone, s, v, 700, 0.2 * s * v)["measurability"]
         assert extra == pytest.approx((workers - 1) * (budget.MEASURE_LOOP_BYTES + 3e8))

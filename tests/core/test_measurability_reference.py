@@ -308,7 +308,7 @@ def test_threads_give_the_independent_evaluation(sensor_name, method):
     # By itself, culling takes the cores from PARALLEL_MIN_PAIRS on; the hierarchical proofs never (every cell
     # would repeat their fixed work), nor a caster that cannot be shared.
     big = measurability.PARALLEL_MIN_PAIRS
-    assert measurability.workers_for(True, big, 1) == min(measurability.MAX_WORKERS, os.cpu_count() or 1)
+    assert measurability.workers_for(True, big, 1) == min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0)))
     assert measurability.workers_for(True, big - 1, 1) == 1
     assert measurability.workers_for(True, big, 1, "hierarchical") == 1
     assert measurability.workers_for(False, big, 1) == 1
@@ -343,20 +343,23 @@ def test_threads_report_progress_in_order_and_stop_at_the_first_error():
     with pytest.raises(PlanCancelled):
         compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500,
                 should_cancel=lambda: calls.append(1) or len(calls) > 5)
-    # Ctrl-C while the main thread waits: KeyboardInterrupt, once every cell has stopped.
+    # Ctrl-C while the main thread waits (or starts the threads): KeyboardInterrupt, once every cell has stopped.
     import _thread
-    import threading
-    before = threading.active_count()
-    pressed = []
+    import time
+    pressed, seen = [], []
 
     def press(fraction, text):
         if not pressed:
             pressed.append(fraction)
             _thread.interrupt_main()
+        time.sleep(0.02)            # about 2 s in all: long enough to see the cells stop early
 
     with pytest.raises(KeyboardInterrupt):
-        compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500, progress=press)
-    assert threading.active_count() == before
+        compute(samples, cands, sensor, caster, mesh.epsilon, workers=2, chunk_pairs=500,
+                progress=lambda f, text: (seen.append(f), press(f, text)))
+    reported = len(seen)
+    time.sleep(0.3)
+    assert len(seen) == reported and max(seen) < 0.5          # stopped early, and nothing runs on
 
 
 def test_view_cells_keep_the_rolls_of_a_position_together():

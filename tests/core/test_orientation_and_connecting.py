@@ -143,3 +143,9 @@ def test_hstack_keeps_columns_and_counts():
     m = hstack(a, b)
     np.testing.assert_array_equal(m.to_dense(), np.array([[1, 0, 0], [1, 1, 0], [0, 0, 1]], bool))
     assert m.stats["pairs_measurable"] == 4 and m.stats["candidates"] == 3
+    # Work adds up, also work only a later part did; how the run was cut is the first part's.
+    a.stats.update(rays_cast=5, workers=2, view_cells=8, samples=3)
+    b.stats.update(rays_cast=2, workers=2, view_cells=8, samples=3, sub_probes_cast=7)
+    m = hstack(a, b)
+    assert (m.stats["rays_cast"], m.stats["sub_probes_cast"]) == (7, 7)
+    assert (m.stats["workers"], m.stats["view_cells"], m.stats["samples"]) == (2, 8, 3)

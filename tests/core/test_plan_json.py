@@ -342,7 +342,7 @@ def test_the_plan_on_threads_is_the_plan_on_one(monkeypatch):
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
     one = plan_scan(mesh, settings, caster).document
     monkeypatch.setattr(measurability, "PARALLEL_MIN_PAIRS", 1)
-    monkeypatch.setattr(measurability.os, "cpu_count", lambda: 3)
+    monkeypatch.setattr(measurability, "cores", lambda: 3)
     threads = plan_scan(mesh, settings, caster).document
     measured = threads["diagnostics"]["measurability"]
     assert measured["workers"] == 3 and measured["view_cells"] == 3 * measurability.CELLS_PER_WORKER
