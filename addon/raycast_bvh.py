@@ -38,7 +38,8 @@ class BVHRayCaster:
 
     def blocked(self, origins, directions, max_distance):
         """Whether each ray hits a face closer than its limit: ``(n,) bool`` (first_hit's distance < the
-        limit, without building the distances: 17% less time a ray on the bunny)."""
+        limit, without building the distances: 17% less time a ray, timed on 300,000 random rays through the
+        bunny)."""
         cast = self.tree.ray_cast
         o, d, limits = self._rays(origins, directions, max_distance)
         return np.fromiter(((h := cast(a, b, m))[2] is not None and h[3] < m for a, b, m in zip(o, d, limits)),

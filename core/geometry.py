@@ -1,8 +1,29 @@
-"""Exact point-triangle distances, shared by the mesh check and the candidates' clearance tests."""
+"""Row-wise vector arithmetic and exact point-segment and point-triangle distances, shared by the mesh check,
+the candidates' clearance tests, the measurability's pair tests and the occluders' boundary margins."""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def row_norms(x) -> np.ndarray:
+    """(k,) lengths of the rows of x (k, 3) (np.linalg.norm's generality costs several times more)."""
+    return np.sqrt(np.einsum("ij,ij->i", x, x))
+
+
+def row_cross(x, y) -> np.ndarray:
+    """(k, 3) row-wise cross products of x, y (k, 3) (np.cross's generality costs several times more)."""
+    return np.stack([x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1], x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2],
+                     x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]], axis=1)
+
+
+def point_segment_distance(w, d) -> np.ndarray:
+    """(...) distance from points to segments, given w = point - start and d = end - start (..., 3)
+    (broadcast together); a segment of length 0 is its start."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.nan_to_num(np.einsum("...k,...k->...", w, d) / np.einsum("...k,...k->...", d, d)), 0.0, 1.0)
+    off = w - t[..., None] * d
+    return np.sqrt(np.einsum("...k,...k->...", off, off))
 
 
 def point_triangle_distance(points, tri) -> np.ndarray:

@@ -37,7 +37,6 @@ tree, one Python call a ray, stays on one).
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
@@ -47,9 +46,10 @@ import numpy as np
 
 from .candidates import Candidates
 from .errors import PlanCancelled
+from .geometry import row_cross, row_norms
 from . import occlusion, visibility_proofs
 from .distance_field import DistanceBound
-from .raycast import segments_free
+from .raycast import cores, segments_free
 from .sampling import SurfaceSamples
 from .sensors import Sensor
 from .sparse import SparseBoolMatrix, hstack
@@ -70,20 +70,9 @@ def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
-def _norm(x):
-    """(k,) lengths of the rows of x (k, 3) (np.linalg.norm's generality costs several times more)."""
-    return np.sqrt(np.einsum("ij,ij->i", x, x))
-
-
-def _cross(x, y):
-    """(k, 3) row-wise cross products (np.cross's generality costs several times more)."""
-    return np.stack([x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1], x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2],
-                     x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]], axis=1)
-
-
 def camera_positions(sensor: Sensor, position, direction, up):
     """(n, 3) triangulation camera positions o + baseline * r, r = a x u."""
-    return position + float(sensor.baseline) * np.cross(direction, up)
+    return position + float(sensor.baseline) * row_cross(direction, up)
 
 
 def pair_constraints(sensor: Sensor, p, n, o, a, u, margin: float | None = None):
@@ -101,7 +90,7 @@ def pair_constraints(sensor: Sensor, p, n, o, a, u, margin: float | None = None)
     ok : (k,) bool
     """
     w = p - o
-    d = _norm(w)
+    d = row_norms(w)
     lo, hi = map(float, sensor.range)
     cos_max = math.cos(math.radians(float(sensor.max_incidence)))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -117,13 +106,13 @@ def pair_constraints(sensor: Sensor, p, n, o, a, u, margin: float | None = None)
         z = _dot(w, a)
         ok = (z >= lo) & (z <= hi)
         th, tv = (math.tan(x) for x in sensor.planning_half_angles(margin))
-        r = _cross(a, u)
+        r = row_cross(a, u)
         ok &= (np.abs(_dot(w, r)) <= z * th) & (np.abs(_dot(w, u)) <= z * tv)
     ok &= (cos_phi > 0) & (cos_phi >= cos_max)
     if sensor.type == "triangulation":
         wc = w - float(sensor.baseline) * r
         with np.errstate(divide="ignore", invalid="ignore"):
-            cos_c = -_dot(n, wc) / _norm(wc)
+            cos_c = -_dot(n, wc) / row_norms(wc)
         ok &= (cos_c > 0) & (cos_c >= cos_max)
     if sensor.min_density:
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -267,7 +256,8 @@ HIERARCHICAL_MIN_PAIRS = 10_000_000
 HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
 # Threads: from this many (sample, candidate) pairs on, the views are evaluated in view cells, this many cells
 # a worker (for balance: views differ in cost), on up to MAX_WORKERS threads (numpy and Embree release the GIL,
-# so the cells' work runs on all cores; floor of rooms 20,000 x 3,000 on Embree, 2 cores: 1.87x).
+# so the cells' work runs on all cores: floor of rooms 20,000 x 3,000 on Embree, 2 cores, 7.3 s wall for 13.0 CPU s;
+# benchmarks/README.md).
 PARALLEL_MIN_PAIRS = 2_000_000
 CELLS_PER_WORKER = 4
 MAX_WORKERS = 8
@@ -356,13 +346,6 @@ def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = 
     return max(1, min(MAX_WORKERS, cores()))
 
 
-def cores() -> int:
-    """The cores this process may run on (its affinity where the system tells it, as in a container)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
 
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
@@ -401,15 +384,16 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         raise ValueError(f"unknown measurability method {method!r} (auto, culling, hierarchical)")
     if method == "hierarchical" and mesh is None:
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
+    if patches is None:
+        patches = patches_for(samples, method)
     if workers is None:
         workers = workers_for(getattr(caster, "thread_safe", False), s, v, method)
     if workers > 1 and v > 1:
         return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,
-                                chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method)
+                                chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method,
+                                patches=patches)
     proofs = method == "hierarchical"
-    if patches is None:
-        patches = patches_for(samples, method)
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
     P = len(patches.start)
@@ -589,9 +573,10 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
     t0 = time.perf_counter()
     v = len(candidates)
     cells = view_cells(candidates, -(-v // (CELLS_PER_WORKER * workers)))
-    # What every cell would build alike, built once: the patches, and the mesh's planes and regions (cached
-    # on the mesh) before the threads would race to make them.
-    kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"))
+    # What every cell would build alike, built once: the patches (if the caller has none), and the mesh's
+    # planes and regions (cached on the mesh) before the threads would race to make them.
+    if kwargs.get("patches") is None:
+        kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"))
     mesh = kwargs.get("mesh")
     if mesh is not None and probes_worthwhile(mesh, kwargs["patches"]):
         mesh.occluders

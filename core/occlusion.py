@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .geometry import point_segment_distance
+
 
 @dataclass(frozen=True)
 class Occluders:
@@ -282,11 +284,7 @@ def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
             edge = np.repeat(lo[i:j], c) + np.arange(int(c.sum())) - np.repeat(first, c)
             e0, e1 = occluders.edges[edge, 0], occluders.edges[edge, 1]
             d = e1 - e0
-            w = x[owner] - e0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.clip(np.nan_to_num(np.einsum("ij,ij->i", w, d) / np.einsum("ij,ij->i", d, d)), 0.0, 1.0)
-            w -= t[:, None] * d
-            dist = np.sqrt(np.einsum("ij,ij->i", w, w))
+            dist = point_segment_distance(x[owner] - e0, d)
             some = c > 0                         # the entries of each point are one run: a reduceat per chunk
             part = out[i:j]
             part[some] = np.minimum.reduceat(dist, first[some])
@@ -332,13 +330,9 @@ def _segment_distances(points, edges, chunk: int = 1_000_000):
     """(n,) the distance from each point (n, 3) to the nearest of `edges` (e, 2, 3), in chunks of points."""
     out = np.empty(len(points))
     d = edges[:, 1] - edges[:, 0]
-    dd = np.einsum("ij,ij->i", d, d)
     step = max(1, chunk // max(len(edges), 1))
     for i in range(0, len(points), step):
-        w = points[i:i + step, None, :] - edges[None, :, 0]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.clip(np.nan_to_num(np.einsum("pek,ek->pe", w, d) / dd), 0.0, 1.0)
-        out[i:i + step] = np.linalg.norm(w - t[..., None] * d, axis=2).min(axis=1)
+        out[i:i + step] = point_segment_distance(points[i:i + step, None, :] - edges[None, :, 0], d).min(axis=1)
     return out
 
 

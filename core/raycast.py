@@ -23,6 +23,16 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .errors import PlanInputError
+from .geometry import row_norms
+
+
+def cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it, as in a container): the
+    size of Embree's ray pool and of the measurability's threads."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def segments_free(caster, sensor_positions, points, eps: float):
@@ -42,7 +52,7 @@ def segments_free(caster, sensor_positions, points, eps: float):
     free : (n,) bool
     """
     w = points - sensor_positions
-    length = np.sqrt(np.einsum("ij,ij->i", w, w))
+    length = row_norms(w)
     limit = length - eps
     todo = limit > 0
     if todo.all():                          # the usual case: no copies of the rays
@@ -170,7 +180,7 @@ class EmbreeRayCaster:
         # Embree builds its tree at the first query: here, before any thread shares the scene.
         self._scene.run(np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
         # Threads start at the first query of more than one chunk (made here, not when two threads need it).
-        self._threads = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)))
+        self._threads = ThreadPoolExecutor(max_workers=min(8, cores()))
 
     def _run(self, origins, directions, max_distance, trace, unit=False):
         """`trace(o, d, limit)` on the scaled float32 rays, chunk by chunk on the thread pool; the chunks'
