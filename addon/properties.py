@@ -323,15 +323,17 @@ class ScanPlannerPreferences(bpy.types.AddonPreferences):
 
 
 def accelerator_lines():
-    """The preferences' line on each optional accelerator, Embree then HiGHS: (available, text). An available one
+    """The preferences' line on each optional accelerator, Embree, HiGHS, then numba: (available, text). An available one
     names the version found and where: this extension's own wheels (a platform zip bundles them; Blender installs
     them into its extensions' site-packages, `extensions/.local`, when the extension is enabled) or another
     site-packages folder of Blender's Python."""
+    from ..core.compiled import status as compiled_status
     from ..core.covering.exact import highs_status
     from ..core.raycast import embree_status
     wheels = os.path.realpath(bpy.utils.user_resource("EXTENSIONS", path=".local"))
     lines = []
-    for (ok, message), module in ((embree_status(), "embreex"), (highs_status(), "highspy")):
+    for (ok, message), module in ((embree_status(), "embreex"), (highs_status(), "highspy"),
+                                  (compiled_status(), "numba")):
         if not ok:
             lines.append((False, message.split(";")[0]))
             continue

@@ -47,7 +47,7 @@ import numpy as np
 from .candidates import Candidates
 from .errors import PlanCancelled
 from .geometry import row_cross, row_norms
-from . import occlusion, visibility_proofs
+from . import compiled, occlusion, visibility_proofs
 from .distance_field import DistanceBound
 from .raycast import cores, segments_free
 from .sampling import SurfaceSamples
@@ -259,6 +259,9 @@ HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
 # so the cells' work runs on all cores: floor of rooms 20,000 x 3,000 on Embree, 2 cores, 7.3 s wall for 13.0 CPU s;
 # benchmarks/README.md).
 PARALLEL_MIN_PAIRS = 2_000_000
+# The compiled pair tests (core/compiled.py) from this many pairs on: below it numpy's take about a tenth of a
+# second, less than loading numba and its cached kernels.
+KERNEL_MIN_PAIRS = 1_000_000
 CELLS_PER_WORKER = 4
 MAX_WORKERS = 8
 
@@ -347,11 +350,35 @@ def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = 
 
 
 
+def _tested_pairs(sensor, margin, stats, p, n, o, a, u, patches, vi, pi, sizes, first, last, split, prover,
+                  position_id):
+    """numpy's compiled.block_survivors: the pairs of blocks first..last that pass `pair_constraints`, the
+    split blocks' pairs in hidden octants dropped first; (view, row, block, and their p, o, a, u rows)."""
+    sz = sizes[first:last]
+    offsets = np.arange(int(sz.sum())) - np.repeat(np.cumsum(sz) - sz, sz)
+    view = np.repeat(vi[first:last], sz)
+    row = patches.order[np.repeat(patches.start[pi[first:last]], sz) + offsets]
+    block_of = np.repeat(np.arange(first, last), sz)
+    if split is not None and split[first:last].any():
+        # Pairs in an octant proven hidden go before any test, as a hidden block's do.
+        behind = np.repeat(split[first:last], sz)
+        behind[behind] = prover.sub_hidden(position_id[view[behind]], row[behind])
+        stats["pairs_hidden"] += int(behind.sum())
+        view, row, block_of = view[~behind], row[~behind], block_of[~behind]
+    # Each pair's operands gathered once, for the tests and the rays (the TLS needs no axis or up).
+    pv, ov = p[row], o[view]
+    av, uv = (None, None) if sensor.type == "tls" else (a[view], u[view])
+    ok = pair_constraints(sensor, pv, n[row], ov, av, uv, margin)
+    if av is not None:
+        av, uv = av[ok], uv[ok]
+    return view[ok], row[ok], block_of[ok], pv[ok], ov[ok], av, uv
+
+
 def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, caster, eps: float,
             margin: float | None = None, progress=None, should_cancel=None,
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
             mesh=None, method: str = "culling", workers: int | None = None,
-            patches: Patches | None = None) -> SparseBoolMatrix:
+            patches: Patches | None = None, kernels: bool | None = None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -373,6 +400,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     workers : threads, each evaluating view cells in turn (`compute_parallel`); None: `workers_for`'s choice
     patches : the samples' `patches_for(samples, method)`, when the caller has them (compute_parallel's cells
         share one build)
+    kernels : expand and test the pairs in core/compiled.py's kernels (the same pairs); None: where numba is
+        installed, from KERNEL_MIN_PAIRS pairs on
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
@@ -386,13 +415,15 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
     if patches is None:
         patches = patches_for(samples, method)
+    if kernels is None:
+        kernels = s * v >= KERNEL_MIN_PAIRS and compiled.available()
     if workers is None:
         workers = workers_for(getattr(caster, "thread_safe", False), s, v, method)
     if workers > 1 and v > 1:
         return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,
                                 chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method,
-                                patches=patches)
+                                patches=patches, kernels=kernels)
     proofs = method == "hierarchical"
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
@@ -404,12 +435,13 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
         prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps)
     block = max(1, block_entries // max(P, 1))
-    stats = dict(method=method, samples=s, candidates=v, patches=P, pairs_total=s * v, pairs_after_culling=0,
-                 pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,
+    stats = dict(method=method, kernels="numba" if kernels else "numpy", samples=s, candidates=v, patches=P,
+                 pairs_total=s * v, pairs_after_culling=0, pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,
                  pairs_hidden=0, seconds_culling=0.0, seconds_occlusion=0.0, seconds_tests=0.0,
                  seconds_visibility=0.0)
     rows_out, cols_out = [], []
     found = 0
+    sorted_samples = (p[patches.order], n[patches.order]) if kernels else None
     two_emitters = sensor.type == "triangulation"
     if proofs:
         t = time.perf_counter()
@@ -459,28 +491,22 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             base = ends[first - 1] if first else 0
             last = max(first + 1, int(np.searchsorted(ends, base + chunk_pairs, side="right")))
             t = time.perf_counter()
-            sz = sizes[first:last]
-            offsets = np.arange(int(sz.sum())) - np.repeat(np.cumsum(sz) - sz, sz)
-            view = np.repeat(vi[first:last], sz)
-            row = patches.order[np.repeat(patches.start[pi[first:last]], sz) + offsets]
-            block_of = np.repeat(np.arange(first, last), sz) if proofs else None
-            if split is not None and split[first:last].any():
-                # Pairs in an octant proven hidden go before any test, as a hidden block's do.
-                behind = np.repeat(split[first:last], sz)
-                behind[behind] = prover.sub_hidden(position_id[view[behind]], row[behind])
-                stats["pairs_hidden"] += int(behind.sum())
-                view, row = view[~behind], row[~behind]
-                block_of = block_of[~behind] if proofs else None
-            # Each pair's operands gathered once, for the tests and the rays (the TLS needs no axis or up).
-            pv, ov = p[row], o[view]
-            av, uv = (None, None) if sensor.type == "tls" else (a[view], u[view])
-            ok = pair_constraints(sensor, pv, n[row], ov, av, uv, margin)
-            view, row, pv, ov = view[ok], row[ok], pv[ok], ov[ok]
-            if av is not None:
-                av, uv = av[ok], uv[ok]
+            if kernels:
+                # One compiled pass over the run's pairs: the split blocks' hidden octants, then the tests.
+                view, row, block_of, hidden = compiled.block_survivors(
+                    sensor, margin, vi[first:last], pi[first:last], patches, p, n, o, a, u,
+                    split[first:last] if split is not None else None, position_id[vi[first:last]], prover,
+                    sorted_samples)
+                stats["pairs_hidden"] += hidden
+                block_of += first
+                pv, ov = p[row], o[view]
+                av, uv = (a[view], u[view]) if two_emitters else (None, None)
+            else:
+                view, row, block_of, pv, ov, av, uv = _tested_pairs(
+                    sensor, margin, stats, p, n, o, a, u, patches, vi, pi, sizes, first, last, split, prover,
+                    position_id)
             proven = None
             if proofs:
-                block_of = block_of[ok]
                 proven = _near_free(clearance, pv, row, ov, block_laser[block_of])
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t

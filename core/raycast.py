@@ -51,6 +51,8 @@ def segments_free(caster, sensor_positions, points, eps: float):
     -------
     free : (n,) bool
     """
+    if hasattr(caster, "segments_blocked"):
+        return ~caster.segments_blocked(sensor_positions, points, eps)
     w = points - sensor_positions
     length = row_norms(w)
     limit = length - eps
@@ -218,8 +220,43 @@ class EmbreeRayCaster:
         """Whether each ray (unit `directions`) hits a face closer than its limit: ``(n,) bool``."""
         if len(origins) == 0:
             return np.zeros(0, dtype=bool)
-        return self._run(origins, directions, max_distance,
-                         lambda o, d, limit: self._scene.run(o, d, dists=limit) != -1, unit=True)
+        return self._run(origins, directions, max_distance, self._occluded, unit=True)
+
+    def _occluded(self, o, d, limit):
+        return self._scene.run(o, d, dists=limit) != -1
+
+    def _traced(self, o, d, limit, trace):
+        """`trace` on rays already in the scaled float32 frame, in chunks on the pool."""
+        chunks = [slice(s, s + EMBREE_CHUNK) for s in range(0, len(o), EMBREE_CHUNK)]
+        if len(chunks) <= 1:
+            return trace(o, d, limit)
+        return np.concatenate(list(self._threads.map(lambda c: trace(o[c], d[c], limit[c]), chunks)))
+
+    def segments_blocked(self, starts, ends, eps):
+        """Whether each segment from `starts` to `ends` (n, 3) is blocked in the sense of `segments_free`:
+        ``(n,) bool``. With the compiled kernels the rays are made in this caster's float32 frame in one pass
+        (the same rays as `blocked` is given by segments_free)."""
+        from . import compiled
+        if not compiled.available():
+            return ~segments_free(_Rays(self), starts, ends, eps)
+        scaled_segments = compiled.kernels().scaled_segments
+        n = len(starts)
+        o32, d32 = np.empty((n, 3), dtype=np.float32), np.empty((n, 3), dtype=np.float32)
+        lim32, todo = np.empty(n, dtype=np.float32), np.empty(n, dtype=np.int64)
+        count = scaled_segments(np.ascontiguousarray(starts, dtype=np.float64),
+                                np.ascontiguousarray(ends, dtype=np.float64), float(eps), self._origin,
+                                float(self._scale), o32, d32, lim32, todo)
+        out = np.zeros(n, dtype=bool)
+        if count:
+            out[todo[:count]] = self._traced(o32[:count], d32[:count], lim32[:count], self._occluded)
+        return out
+
+
+class _Rays:
+    """A caster's rays without its segment shortcut (for segments_free's own numpy path)."""
+
+    def __init__(self, caster):
+        self.blocked = caster.blocked
 
 
 def make_caster(backend: str, vertices, faces, bvh_factory=None):

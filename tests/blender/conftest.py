@@ -44,10 +44,11 @@ def module(ext, name):
     return importlib.import_module(f"{ext.__name__}.{name}")
 
 
-def run_cli(*args, status=0, timeout=300):
-    """Run addon/cli.py with this interpreter (the bpy wheel), as a user would; asserts its exit status."""
+def run_cli(*args, status=0, timeout=300, env=None):
+    """Run addon/cli.py with this interpreter (the bpy wheel), as a user would; asserts its exit status. `env`:
+    variables to set for it."""
     proc = subprocess.run([sys.executable, CLI, *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
+                          timeout=timeout, cwd=ROOT, env=None if env is None else {**os.environ, **env})
     assert proc.returncode == status, f"exit status {proc.returncode}, expected {status}:\n{proc.stderr[-3000:]}"
     return proc
 

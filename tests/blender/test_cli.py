@@ -104,6 +104,29 @@ def test_same_seed_same_plan(tmp_path, suzanne):
     assert json.loads((tmp_path / "other.json").read_text())["views"] != doc["views"]
 
 
+def test_compiled_pair_tests_give_the_same_plan_and_say_so(tmp_path):
+    """From a million pairs on, the pair tests run compiled where numba is installed (this tier has it, the 4.2
+    tier not); with SCAN_PLANNER_NO_NUMBA they run in numpy. The plan is the same, and the report's matrix line
+    and the plan's diagnostics say which ran."""
+    import importlib.util
+    docs, lines = [], []
+    for env in ({}, {"SCAN_PLANNER_NO_NUMBA": "1"}):
+        out = tmp_path / f"plan{len(docs)}.json"
+        proc = run_cli("plan", "--scale", "0.1", "--samples", "1500", "--candidates", "700", "--seed", "2",
+                       "--out", out, env=env)
+        docs.append(json.loads(out.read_text()))
+        lines.append(next(line for line in proc.stdout.splitlines() if line.startswith("matrix ")))
+    compiled, plain = docs
+    assert compiled["candidates"]["count"] * compiled["coverage"]["points"] >= 1_000_000
+    expected = "numba" if importlib.util.find_spec("numba") else "numpy"
+    assert [d["diagnostics"]["measurability"]["kernels"] for d in docs] == [expected, "numpy"]
+    assert lines[0].endswith(", compiled pair tests)") == (expected == "numba") and "compiled" not in lines[1]
+    for key in ("views", "registration", "coverage"):
+        assert compiled[key] == plain[key], key
+    for key in ("pairs_measurable", "rays_cast", "pairs_after_tests"):
+        assert compiled["diagnostics"]["measurability"][key] == plain["diagnostics"]["measurability"][key], key
+
+
 @pytest.fixture(scope="module")
 def torus_files(tmp_path_factory):
     d = tmp_path_factory.mktemp("meshes")

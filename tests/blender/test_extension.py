@@ -228,9 +228,12 @@ def test_the_linux_zip_plans_with_embree_and_exact_in_a_bpy_only_python(built, b
     pins = build_module().pins()
     facts = install_and_plan(bpy_only_python, zips["linux-x64"], tmp_path, "exact:0.2", "exact:0")
     assert facts["before"] == {m: False for m in ACCELERATOR_MODULES}
-    assert facts["preferences"] == [
+    assert facts["preferences"][:2] == [
         [f"Embree (embreex): embreex {pins['embreex']} from this extension's wheels", "CHECKMARK"],
         [f"HiGHS (highspy): highspy {pins['highspy']} from this extension's wheels", "CHECKMARK"]]
+    # numba is not bundled (its llvmlite alone is about 40 MB a platform): the planner says so and uses numpy.
+    (kernels, kernels_icon), = facts["preferences"][2:]
+    assert kernels.startswith("compiled kernels need the package numba (ModuleNotFoundError") and kernels_icon == "INFO"
     for module in ACCELERATOR_MODULES:
         assert facts["found"][module].startswith(os.path.join(facts["wheels_site"], "lib", "python3.11", ""))
     registered, free = facts["plans"]["exact:0.2"], facts["plans"]["exact:0"]
@@ -249,10 +252,11 @@ def test_the_plain_zip_plans_on_the_bvh_tree_without_the_wheels(built, bpy_only_
     facts = install_and_plan(bpy_only_python, zips[None], tmp_path, "best:0.2", "exact:0.2")
     assert facts["before"] == {m: False for m in ACCELERATOR_MODULES}
     assert facts["found"] == {}
-    (embree, embree_icon), (highs, highs_icon) = facts["preferences"]
+    (embree, embree_icon), (highs, highs_icon), (kernels, kernels_icon) = facts["preferences"]
     assert embree.startswith("Embree backend needs the package embreex (ModuleNotFoundError")
     assert highs.startswith("the exact solver needs the package highspy (ModuleNotFoundError")
-    assert embree_icon == highs_icon == "INFO"
+    assert kernels.startswith("compiled kernels need the package numba (ModuleNotFoundError")
+    assert embree_icon == highs_icon == kernels_icon == "INFO"
     best = facts["plans"]["best:0.2"]
     assert best["result"] == ["FINISHED"] and best["backend"] == "bvh" and best["method"] == "best"
     assert best["connected"] and best["views"] > 1

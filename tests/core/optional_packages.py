@@ -17,3 +17,12 @@ needs_embree = pytest.mark.skipif(not HAVE_EMBREE, reason=EMBREE_MESSAGE)
 
 # Ray-cast backends core provides, for tests parametrised over them: every one runs where installed.
 CORE_BACKENDS = ["numpy", pytest.param("embree", marks=needs_embree)]
+
+from core.compiled import status as compiled_status  # noqa: E402
+
+HAVE_NUMBA, NUMBA_MESSAGE = compiled_status()
+needs_numba = pytest.mark.skipif(not HAVE_NUMBA, reason=NUMBA_MESSAGE)
+
+# The measurability's pair stage both ways, for tests parametrised over it: numpy always, the kernels where
+# numba is installed.
+KERNELS = [False, pytest.param(True, marks=needs_numba)]

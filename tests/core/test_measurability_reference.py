@@ -13,7 +13,7 @@ from core.raycast import NumpyRayCaster, make_caster, segments_free
 from core.sampling import sample_surface
 from core.sensors import preset
 from helpers import box, merge
-from optional_packages import CORE_BACKENDS
+from optional_packages import CORE_BACKENDS, KERNELS
 from reference import moller_trumbore_first_hit, reference_matrix
 
 
@@ -23,7 +23,7 @@ def two_blocks():
                  box((0.04, -0.02, 0.0), (0.07, 0.05, 0.025)))
 
 
-def against_reference(sensor_name, candidate_method, n_samples, n_candidates, method=None):
+def against_reference(sensor_name, candidate_method, n_samples, n_candidates, method=None, kernels=None):
     """(matrix, the reference's dense matrix) of two_blocks() seen by a preset's views, in small chunks (with
     `method`, "culling" or "hierarchical", given the mesh too); a camera's range and density set for the blocks'
     size."""
@@ -36,7 +36,7 @@ def against_reference(sensor_name, candidate_method, n_samples, n_candidates, me
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
     extra = {} if method is None else {"mesh": mesh, "method": method}
     m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, block_entries=97, chunk_pairs=301,
-                              **extra)
+                              kernels=kernels, **extra)
     expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
                                 sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
     return m, expected
@@ -45,8 +45,9 @@ def against_reference(sensor_name, candidate_method, n_samples, n_candidates, me
 @pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
                                                  ("desktop-triangulation", "view-sphere"),
                                                  ("dslr-24mp", "view-sphere")])
-def test_matrix_equals_independent_evaluation(sensor_name, method):
-    m, expected = against_reference(sensor_name, method, 150, 40)
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_matrix_equals_independent_evaluation(sensor_name, method, kernels):
+    m, expected = against_reference(sensor_name, method, 150, 40, kernels=kernels)
     got = m.to_dense()
     assert expected.sum() > 100          # the case is not trivially empty
     assert (got != expected).sum() == 0
@@ -54,7 +55,8 @@ def test_matrix_equals_independent_evaluation(sensor_name, method):
     assert m.stats["pairs_after_culling"] < m.stats["pairs_total"]
 
 
-def test_tls_matrix_equals_independent_evaluation():
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_tls_matrix_equals_independent_evaluation(kernels):
     v, f = box((-2, -3, 0), (2, 3, 2.5), inward=True)          # a room, normals facing in
     v2, f2 = box((0.5, 0.5, 0), (1.2, 1.4, 0.8))                # a block in it
     mesh = TargetMesh.from_arrays(*merge((v, f), (v2, f2)))
@@ -63,7 +65,7 @@ def test_tls_matrix_equals_independent_evaluation():
     cands = generate("tripod-grid", mesh, sensor, 12, seed=4, caster=NumpyRayCaster(mesh.vertices, mesh.faces))
     assert cands.layout == "inside"
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon)
+    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, kernels=kernels)
     expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
                                 sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
     assert expected.sum() > 200

@@ -1,0 +1,129 @@
+"""Compiled kernels (numba), an optional accelerator: detected once, numpy where it is missing.
+
+The measurability's per-pair work, expanding the (view, patch) blocks that survive culling into (view, sample)
+pairs and testing each against the contract's constraints, is a few dozen flops a pair that numpy spreads over
+a dozen temporaries of the chunk's size; one loop does it in a pass over the pairs, without the GIL
+(`core/kernels.py`). The results are the same pairs as `measurability.pair_constraints`' (the same float64
+operations in the same order). `available()` says whether the kernels can run; `status()` says why not.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+import sys
+
+import numpy as np
+
+# Set to 1 to keep the numpy path even where numba is installed (to compare the two, or to rule the kernels out).
+DISABLE_VARIABLE = "SCAN_PLANNER_NO_NUMBA"
+
+_STATUS = None
+# The kernels' module is loaded under this one name, whatever package imported core ("core" in the tests and
+# the command line, the extension's package inside Blender): numba's disk cache records the module's name and
+# imports it again when it loads a kernel, and one file must not be cached under two names.
+KERNEL_MODULE = "scan_planner_kernels"
+
+
+def kernels():
+    """core/kernels.py as the module KERNEL_MODULE, loaded once (ImportError where numba is missing)."""
+    module = sys.modules.get(KERNEL_MODULE)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(KERNEL_MODULE,
+                                                      os.path.join(os.path.dirname(__file__), "kernels.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[KERNEL_MODULE] = module
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[KERNEL_MODULE]
+            raise
+    return module
+
+
+def status():
+    """(available, message): whether the numba kernels can be used; detected once."""
+    global _STATUS
+    if _STATUS is None:
+        if os.environ.get(DISABLE_VARIABLE, "") not in ("", "0"):
+            _STATUS = (False, f"compiled kernels turned off ({DISABLE_VARIABLE} is set): numpy")
+        else:
+            try:
+                kernels()                 # compiles nothing yet: each kernel compiles (or loads) at first use
+                _STATUS = (True, "compiled kernels (numba)")
+            except Exception as exc:  # ImportError, or an llvmlite that does not load
+                _STATUS = (False, f"compiled kernels need the package numba ({exc.__class__.__name__}: {exc}): "
+                                  "numpy, slower")
+    return _STATUS
+
+
+def available() -> bool:
+    """Whether the numba kernels can be used."""
+    return status()[0]
+
+
+def sensor_parameters(sensor, margin=None):
+    """(kind, par (10,) float64): the sensor's tests as `kernels.pair_passes` takes them, from the same
+    expressions as measurability.pair_constraints."""
+    k = kernels()
+    lo, hi = map(float, sensor.range)
+    cos_top = cos_bottom = tan_h = tan_v = 0.0
+    if sensor.type == "tls":
+        kind = k.TLS
+        top, bottom = (math.radians(float(x)) for x in sensor.vertical_fov)
+        cos_top, cos_bottom = math.cos(top), math.cos(math.pi - bottom)
+    else:
+        kind = k.TRIANGULATION if sensor.type == "triangulation" else k.FRUSTUM
+        tan_h, tan_v = (math.tan(x) for x in sensor.planning_half_angles(margin))
+    par = np.array([lo, hi, math.cos(math.radians(float(sensor.max_incidence))), cos_top, cos_bottom, tan_h, tan_v,
+                    float(sensor.baseline or 0.0), float(sensor.angular_step or 0.0),
+                    float(sensor.min_density) if sensor.min_density else 0.0])
+    return kind, par
+
+
+def pair_constraints(sensor, p, n, o, a, u, margin=None):
+    """measurability.pair_constraints by the kernel: (k,) bool for rows of p, n, o, a, u (k, 3); a and u may be
+    None for a TLS."""
+    pairs_pass = kernels().pairs_pass
+    kind, par = sensor_parameters(sensor, margin)
+    if a is None:
+        a = u = np.zeros_like(o)
+    return pairs_pass(kind, par, *(np.ascontiguousarray(x, dtype=np.float64) for x in (p, n, o, a, u)))
+
+
+def block_survivors(sensor, margin, vi, pi, patches, p, n, o, a, u, split=None, pos=None, prover=None,
+                    sorted_samples=None):
+    """The (view, row, block) of the pairs of blocks (vi, pi) that pass the contract's tests, and how many
+    pairs of split blocks were dropped as hidden (prover.sub_state) before them.
+
+    Parameters
+    ----------
+    vi, pi : (k,) int the blocks' views and patches; patches : measurability.Patches
+    p, n : (s, 3) samples; o, a, u : (v, 3) views
+    split : (k,) bool or None, blocks whose sub-patches were probed; pos : (k,) their positions; prover :
+        occlusion.BlockProofs (its sub_state and sub.of_sample)
+    sorted_samples : (p[patches.order], n[patches.order]) when the caller keeps them across calls
+
+    Returns
+    -------
+    view, row, block : (m,) int64, block indexing vi; hidden : int
+    """
+    kernel = kernels().block_survivors
+    kind, par = sensor_parameters(sensor, margin)
+    vi = np.ascontiguousarray(vi, dtype=np.int64)
+    pi = np.ascontiguousarray(pi, dtype=np.int64)
+    total = int(patches.size[pi].sum())
+    out = [np.empty(total, dtype=np.int64) for _ in range(3)]
+    if split is None or prover is None or prover.sub is None:
+        split = np.zeros(len(vi), dtype=np.bool_)
+        pos = np.zeros(len(vi), dtype=np.int64)
+        sub_state = np.zeros((1, 1), dtype=np.int8)
+        of_sample = np.zeros(len(p), dtype=np.int64)
+    else:
+        sub_state, of_sample = prover.sub_state, prover.sub.of_sample
+    ps, ns = sorted_samples if sorted_samples is not None else (p[patches.order], n[patches.order])
+    count, hidden = kernel(kind, par, vi, pi, patches.order, patches.start, patches.size, ps, ns, o, a, u,
+                           np.ascontiguousarray(split, dtype=np.bool_), np.ascontiguousarray(pos, dtype=np.int64),
+                           sub_state, of_sample, *out)
+    return out[0][:count], out[1][:count], out[2][:count], int(hidden)

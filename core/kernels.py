@@ -1,0 +1,135 @@
+"""The numba kernels behind core/compiled.py, which loads this file (only where numba is installed) as one
+module whatever package imported core: it imports nothing of the project.
+
+Each kernel mirrors a numpy function of core/ operation for operation (float64, the same order of the
+additions), so that both give the same answers; they run without the GIL (measurability's threads) and are
+cached on disk after their first compilation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Sensor kinds of `pair_passes`.
+TLS, FRUSTUM, TRIANGULATION = 0, 1, 2
+
+
+@njit(inline="always", error_model="numpy")
+def pair_passes(kind, par, p0, p1, p2, n0, n1, n2, o0, o1, o2, a0, a1, a2, u0, u1, u2):
+    """One (view, sample) pair against the contract's tests: measurability.pair_constraints for one row, given
+    the sample's point p and normal n and the view's position o, direction a and up u as scalars.
+
+    par : (10,) float64, [lo, hi, cos_max, cos_top, cos_bottom, tan_h, tan_v, baseline, angular_step, min_density]
+    """
+    w0, w1, w2 = p0 - o0, p1 - o1, p2 - o2
+    d = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if d == 0.0:
+        return False                      # numpy: cos_phi is 0/0, nan, and fails
+    cos_phi = -(n0 * w0 + n1 * w1 + n2 * w2) / d
+    if kind == TLS:
+        if not (d >= par[0] and d <= par[1]):
+            return False
+        cz = w2 / d
+        cz = -1.0 if cz < -1.0 else (1.0 if cz > 1.0 else cz)
+        if not (cz <= par[3] and cz >= par[4]):
+            return False
+        r0 = r1 = r2 = 0.0
+    else:
+        z = w0 * a0 + w1 * a1 + w2 * a2
+        if not (z >= par[0] and z <= par[1]):
+            return False
+        r0 = a1 * u2 - a2 * u1
+        r1 = a2 * u0 - a0 * u2
+        r2 = a0 * u1 - a1 * u0
+        if not (abs(w0 * r0 + w1 * r1 + w2 * r2) <= z * par[5] and abs(w0 * u0 + w1 * u1 + w2 * u2) <= z * par[6]):
+            return False
+    if not (cos_phi > 0 and cos_phi >= par[2]):
+        return False
+    if kind == TRIANGULATION:
+        b = par[7]
+        c0, c1, c2 = w0 - b * r0, w1 - b * r1, w2 - b * r2
+        cos_c = -(n0 * c0 + n1 * c1 + n2 * c2) / math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        if not (cos_c > 0 and cos_c >= par[2]):
+            return False
+    if par[9] != 0.0:
+        if not (cos_phi / (par[8] * d) >= par[9]):
+            return False
+    return True
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def pairs_pass(kind, par, p, n, o, a, u):
+    """(k,) bool: pair_passes on rows of p, n, o, a, u (k, 3)."""
+    out = np.empty(len(p), dtype=np.bool_)
+    for i in range(len(p)):
+        out[i] = pair_passes(kind, par, p[i, 0], p[i, 1], p[i, 2], n[i, 0], n[i, 1], n[i, 2], o[i, 0], o[i, 1],
+                             o[i, 2], a[i, 0], a[i, 1], a[i, 2], u[i, 0], u[i, 1], u[i, 2])
+    return out
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def block_survivors(kind, par, vi, pi, order, start, size, ps, ns, o, a, u,
+                    split, pos, sub_state, of_sample, out_view, out_row, out_block):
+    """The (view, sample) pairs of the blocks (vi[b], pi[b]) that pass `pair_passes`.
+
+    vi, pi : (k,) int64 the blocks' views and patches; order, start, size : the patches (measurability.Patches)
+    ps, ns : (s, 3) float64 the samples' points and normals in patch order (p[order], n[order]: each patch's
+        rows contiguous)
+    split : (k,) bool, blocks whose sub-patches were probed; pos : (k,) int64 their positions; sub_state :
+        (c, K) int8 and of_sample : (s,) int64 (occlusion.BlockProofs): a pair of a split block whose sample's
+        sub-patch is proven hidden (state 1) is dropped before its tests
+    out_view, out_row, out_block : (>= total pairs,) int64, filled from the front
+
+    Returns (pairs written, pairs dropped as hidden).
+    """
+    count = 0
+    hidden = 0
+    for b in range(len(vi)):
+        view = vi[b]
+        q = pi[b]
+        check = split[b]
+        o0, o1, o2 = o[view, 0], o[view, 1], o[view, 2]
+        a0, a1, a2 = a[view, 0], a[view, 1], a[view, 2]
+        u0, u1, u2 = u[view, 0], u[view, 1], u[view, 2]
+        for j in range(start[q], start[q] + size[q]):
+            row = order[j]
+            if check and sub_state[pos[b], of_sample[row]] == 1:
+                hidden += 1
+                continue
+            if pair_passes(kind, par, ps[j, 0], ps[j, 1], ps[j, 2], ns[j, 0], ns[j, 1], ns[j, 2],
+                           o0, o1, o2, a0, a1, a2, u0, u1, u2):
+                out_view[count] = view
+                out_row[count] = row
+                out_block[count] = b
+                count += 1
+    return count, hidden
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def scaled_segments(q, p, eps, origin, scale, o32, d32, lim32, todo):
+    """The segments q -> p (k, 3) as raycast.segments_free casts them, in an Embree caster's float32 frame.
+
+    Each segment with |p - q| - eps > 0 is written to the front of o32, d32 (k, 3) float32 and lim32 (k,)
+    float32, as ((q - origin) * scale, (p - q) / |p - q|, min((|p - q| - eps) * scale, 3e38)), its index to
+    `todo` (k,) int64; the others are free without a ray. Returns how many were written.
+    """
+    count = 0
+    for i in range(len(q)):
+        w0, w1, w2 = p[i, 0] - q[i, 0], p[i, 1] - q[i, 1], p[i, 2] - q[i, 2]
+        length = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        limit = length - eps
+        if not limit > 0:
+            continue
+        o32[count, 0] = (q[i, 0] - origin[0]) * scale
+        o32[count, 1] = (q[i, 1] - origin[1]) * scale
+        o32[count, 2] = (q[i, 2] - origin[2]) * scale
+        d32[count, 0] = w0 / length
+        d32[count, 1] = w1 / length
+        d32[count, 2] = w2 / length
+        lim32[count] = min(limit * scale, 3.0e38)
+        todo[count] = i
+        count += 1
+    return count

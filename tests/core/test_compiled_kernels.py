@@ -1,0 +1,133 @@
+"""The compiled kernels (core/compiled.py) give numpy's answers: the same pair tests, the same rays, the same
+matrix, the same work counted; and where numba is missing or turned off the planner says so and uses numpy."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from core import compiled, measurability
+from core.candidates import generate
+from core.mesh import TargetMesh
+from core.raycast import make_caster, segments_free
+from core.sampling import sample_surface
+from core.sensors import preset
+from helpers import box, merge
+from optional_packages import KERNELS, needs_embree, needs_numba
+from reference import moller_trumbore_first_hit, reference_matrix
+from test_measurability_reference import brick_wall_rooms, tls_case, two_blocks
+
+
+def pairs_near_every_limit(sensor, k, seed):
+    """(p, n, o, a, u) of k pairs whose distances, angles and incidences straddle the sensor's limits, with
+    some zero-length segments and normals at right angles."""
+    rng = np.random.default_rng(seed)
+    lo, hi = map(float, sensor.range)
+    a = rng.normal(size=(k, 3))
+    a /= np.linalg.norm(a, axis=1)[:, None]
+    u = np.cross(a, rng.normal(size=(k, 3)))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    o = rng.normal(size=(k, 3))
+    # Distances about the range's ends, directions about the field's edges.
+    dist = rng.choice([lo, hi, 0.5 * (lo + hi)], k) * (1 + rng.normal(scale=0.05, size=k))
+    w = a + rng.normal(scale=0.3, size=(k, 3))
+    w /= np.linalg.norm(w, axis=1)[:, None]
+    p = o + dist[:, None] * w
+    p[:50] = o[:50]                                         # zero-length: never measurable
+    n = -w + rng.normal(scale=0.8, size=(k, 3))
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    return p, n, o, a, u
+
+
+@needs_numba
+@pytest.mark.parametrize("name, overrides", [("desktop-triangulation", {}), ("phase-shift-tls", {}),
+                                             ("dslr-24mp", {"min_density": 300.0, "range": (0.5, 3.0)}),
+                                             ("phase-shift-tls", {"min_density": 2000.0})])
+def test_the_pair_kernel_is_pair_constraints(name, overrides):
+    sensor = preset(name).with_overrides(**overrides) if overrides else preset(name)
+    p, n, o, a, u = pairs_near_every_limit(sensor, 200_000, seed=len(name))
+    tls = sensor.type == "tls"
+    for margin in (None, 0.0):
+        expected = measurability.pair_constraints(sensor, p, n, o, None if tls else a, None if tls else u, margin)
+        got = compiled.pair_constraints(sensor, p, n, o, None if tls else a, None if tls else u, margin)
+        assert 0.05 * len(p) < expected.sum() < 0.95 * len(p)      # both answers are common
+        assert not expected[:50].any()
+        np.testing.assert_array_equal(got, expected)
+
+
+@needs_numba
+@needs_embree
+def test_embree_segments_from_the_kernel_are_segments_free_through_blocked():
+    """The kernel's float32 rays are the ones `blocked` is given: the same answers, at the contract's tolerance
+    too (a segment shorter than eps is free without a ray)."""
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    caster = make_caster("embree", mesh.vertices, mesh.faces)
+    rng = np.random.default_rng(1)
+    samples = sample_surface(mesh, 3000, seed=1)
+    q = rng.uniform(-0.2, 0.2, size=(3000, 3)) + [0, 0, 0.1]
+    ends = samples.points.copy()
+    ends[:20] = q[:20] + 0.5 * mesh.epsilon                  # shorter than eps
+    got = segments_free(caster, q, ends, mesh.epsilon)       # through caster.segments_blocked
+
+    class RaysOnly:                                          # segments_free's numpy path on the same caster
+        blocked = caster.blocked
+
+    expected = segments_free(RaysOnly(), q, ends, mesh.epsilon)
+    assert got[:20].all() and 0.1 < expected.mean() < 0.9
+    np.testing.assert_array_equal(got, expected)
+
+
+@needs_numba
+@pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
+                                                 ("dslr-24mp", "view-sphere")])
+def test_the_matrix_and_its_work_are_the_same_both_ways(sensor_name, method):
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    sensor = preset(sensor_name)
+    if sensor.type == "camera":
+        sensor = sensor.with_overrides(range=(0.1, 0.5), min_density=2000.0)
+    samples = sample_surface(mesh, 400, seed=5)
+    cands = generate(method, mesh, sensor, 60, seed=5)
+    caster = make_caster("numpy", mesh.vertices, mesh.faces)
+    runs = [measurability.compute(samples, cands, sensor, caster, mesh.epsilon, block_entries=97, chunk_pairs=301,
+                                  kernels=k) for k in (False, True)]
+    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
+                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    assert expected.sum() > 300
+    for m in runs:
+        assert (m.to_dense() != expected).sum() == 0
+    assert [m.stats["kernels"] for m in runs] == ["numpy", "numba"]
+    for key in ("pairs_after_culling", "pairs_after_tests", "rays_cast"):
+        assert runs[0].stats[key] == runs[1].stats[key], key
+
+
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_split_blocks_drop_their_hidden_octants_before_the_tests(kernels):
+    """A TLS in rooms of brick walls: octants proven hidden are dropped before the pair tests by either path,
+    counted as hidden, and the matrix is the reference's."""
+    mesh = brick_wall_rooms()
+    sensor, samples, caster, cands = tls_case(mesh, n_samples=800, n_cands=20)
+    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, kernels=kernels,
+                              chunk_pairs=997)
+    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
+                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    assert (m.to_dense() != expected).sum() == 0
+    assert m.stats["sub_blocks_hidden"] > 10 and m.stats["pairs_hidden"] > 0
+    if kernels:
+        numpy_run = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, kernels=False,
+                                          chunk_pairs=997)
+        for key in ("pairs_hidden", "pairs_after_tests", "rays_cast"):
+            assert m.stats[key] == numpy_run.stats[key], key
+
+
+def test_without_numba_the_planner_says_so_and_uses_numpy():
+    """SCAN_PLANNER_NO_NUMBA turns the kernels off (as a missing numba would): the status says why, and the
+    matrix comes from numpy."""
+    code = ("import sys; sys.path.insert(0, '.');"
+            "from core import compiled; ok, message = compiled.status(); print(ok); print(message)")
+    env = dict(os.environ, **{compiled.DISABLE_VARIABLE: "1"})
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out == ["False", f"compiled kernels turned off ({compiled.DISABLE_VARIABLE} is set): numpy"]
