@@ -133,3 +133,82 @@ def scaled_segments(q, p, eps, origin, scale, o32, d32, lim32, todo):
         todo[count] = i
         count += 1
     return count
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def probe_crossings(origin, centre, cell_radius, radius, length, unit, face, normal, offset, eps,
+                    out_crossing, out_need, out_index):
+    """occlusion.hidden_blocks' tests after its probes: of the probes that hit face[i] (k,), those whose cell
+    sphere (origin, cell_radius) and patch sphere (centre, radius) lie apart on either side of the face's
+    plane, with where the probe's axis (unit (k, 3), length (k,)) crosses the plane and how far inside its
+    region the crossing must lie (the shaft's radius there over the cosine, and 1% of eps).
+
+    Writes the crossing (m, 3), the need (m,) and the probe's index (m,) to the front of the outputs; returns m.
+    """
+    count = 0
+    for i in range(len(face)):
+        f = face[i]
+        n0, n1, n2 = normal[f, 0], normal[f, 1], normal[f, 2]
+        s1 = n0 * origin[i, 0] + n1 * origin[i, 1] + n2 * origin[i, 2] - offset[f]
+        s2 = n0 * centre[i, 0] + n1 * centre[i, 1] + n2 * centre[i, 2] - offset[f]
+        r1, r2 = cell_radius[i], radius[i]
+        if not ((s1 > r1 and s2 < -(r2 + eps)) or (s1 < -r1 and s2 > r2 + eps)):
+            continue
+        n_dot = n0 * unit[i, 0] + n1 * unit[i, 1] + n2 * unit[i, 2]
+        cos_t = abs(n_dot)
+        if not cos_t > 0:
+            continue
+        cross_t = -s1 / n_dot
+        along = cross_t / length[i]
+        slack = (r1 + r2) / length[i]
+        lam = along + (slack if r2 >= r1 else -slack)
+        lam = 0.0 if lam < 0.0 else (1.0 if lam > 1.0 else lam)
+        shaft = (1 - lam) * r1 + lam * r2
+        for j in range(3):
+            out_crossing[count, j] = origin[i, j] + cross_t * unit[i, j]
+        out_need[count] = shaft / cos_t + 0.01 * eps
+        out_index[count] = i
+        count += 1
+    return count
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def regions_fit(x, region, need, edge_start, edges, raster_of, meta, shape, data_start, data, out):
+    """occlusion.region_fits: out[i] = the distance from x[i] (k, 3) to the nearest boundary edge of its
+    region[i] is at least need[i].
+
+    A region with a raster (raster_of[region] = j >= 0; meta[j] = origin (3), axes (2 x 3), corner (2), cell;
+    shape[j] = (gu, gv); its distances data[data_start[j]:][:gu * gv], row-major float32) decides where its
+    cell's distance is clear of the need by more than half the cell's diagonal; the others are measured
+    against the region's edges (e, 2, 3), stopping at the first that comes closer than the need.
+    """
+    for i in range(len(x)):
+        r = region[i]
+        j = raster_of[r]
+        if j >= 0:
+            w0, w1, w2 = x[i, 0] - meta[j, 0], x[i, 1] - meta[j, 1], x[i, 2] - meta[j, 2]
+            cell = meta[j, 11]
+            fu = math.floor((w0 * meta[j, 3] + w1 * meta[j, 4] + w2 * meta[j, 5] - meta[j, 9]) / cell)
+            fv = math.floor((w0 * meta[j, 6] + w1 * meta[j, 7] + w2 * meta[j, 8] - meta[j, 10]) / cell)
+            if 0 <= fu < shape[j, 0] and 0 <= fv < shape[j, 1]:
+                d = np.float64(data[data_start[j] + int(fu) * shape[j, 1] + int(fv)])
+                half = 0.7072 * cell + 1e-6 * abs(d)
+                if d - half >= need[i]:
+                    out[i] = True
+                    continue
+                if d + half < need[i]:
+                    out[i] = False
+                    continue
+        fits = True
+        for e in range(edge_start[r], edge_start[r + 1]):
+            a0, a1, a2 = edges[e, 0, 0], edges[e, 0, 1], edges[e, 0, 2]
+            d0, d1, d2 = edges[e, 1, 0] - a0, edges[e, 1, 1] - a1, edges[e, 1, 2] - a2
+            w0, w1, w2 = x[i, 0] - a0, x[i, 1] - a1, x[i, 2] - a2
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            t = (w0 * d0 + w1 * d1 + w2 * d2) / dd if dd > 0 else 0.0
+            t = 0.0 if not t > 0.0 else (1.0 if t > 1.0 else t)
+            o0, o1, o2 = w0 - t * d0, w1 - t * d1, w2 - t * d2
+            if math.sqrt(o0 * o0 + o1 * o1 + o2 * o2) < need[i]:
+                fits = False
+                break
+        out[i] = fits

@@ -433,7 +433,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     prover = None
     if mesh is not None and len(positions) * P <= occlusion.MAX_BLOCK_STATES and probes_worthwhile(mesh, patches):
         sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
-        prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps)
+        prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps, kernels)
     block = max(1, block_entries // max(P, 1))
     stats = dict(method=method, kernels="numba" if kernels else "numpy", samples=s, candidates=v, patches=P,
                  pairs_total=s * v, pairs_after_culling=0, pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,

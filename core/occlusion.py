@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import compiled
 from .geometry import point_segment_distance
 
 
@@ -336,14 +337,21 @@ def _segment_distances(points, edges, chunk: int = 1_000_000):
     return out
 
 
-def region_fits(occluders: Occluders, x, face, need):
-    """(n,) bool: region_margin(x, face) >= need, the region's raster deciding where its bound is clear.
+def region_fits(occluders: Occluders, x, face, need, kernels: bool = False):
+    """(n,) bool: region_margin(x, face) >= need, the region's raster deciding where its bound is clear
+    (`kernels`: by core/kernels.py's regions_fit, the same answers).
 
     A cell's centre c is within half a cell's diagonal of any x in it, and the distance to the boundary
     changes no faster than x moves, so dist(x) >= D(c) - half diagonal (and <= D(c) + half diagonal); only
     the points within that band of `need` are measured against every boundary segment.
     """
     region = occluders.region[face]
+    if kernels:
+        out = np.empty(len(x), dtype=bool)
+        compiled.kernels().regions_fit(np.ascontiguousarray(x, dtype=np.float64), region,
+                                       np.ascontiguousarray(need, dtype=np.float64), occluders.edge_start,
+                                       occluders.edges, *packed_rasters(occluders, region, face), out)
+        return out
     count = occluders.edge_start[region + 1] - occluders.edge_start[region]
     out = np.zeros(len(x), dtype=bool)
     exact = np.ones(len(x), dtype=bool)
@@ -373,13 +381,47 @@ def region_fits(occluders: Occluders, x, face, need):
     return out
 
 
-def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, radius, eps):
+def packed_rasters(occluders: Occluders, region, face):
+    """region_fits' rasters for crossings in `region` (n,) on triangles `face` (n,), made as region_fits makes
+    them, packed as kernels.regions_fit takes them: (raster_of (r,) int64, -1 for none; meta (j, 12) float64;
+    shape (j, 2) int64; data_start (j,) int64; data float32)."""
+    count = occluders.edge_start[region + 1] - occluders.edge_start[region]
+    big = np.flatnonzero(count >= RASTER_MIN_EDGES)
+    regions, first, runs = np.unique(region[big], return_index=True, return_counts=True)
+    raster_of = np.full(len(occluders.edge_start) - 1, -1, dtype=np.int64)
+    meta, shape, data = [], [], []
+    for r, f, k in zip(regions.tolist(), face[big[first]].tolist(), runs.tolist()):
+        if r not in occluders.rasters and (k < RASTER_MIN_PROBES or len(occluders.rasters) >= MAX_RASTERS):
+            continue                                  # too few crossings to pay for a raster: exact
+        origin, axes, corner, cell, dist = margin_raster(occluders, r, f)
+        raster_of[r] = len(meta)
+        meta.append(np.concatenate([origin, axes.reshape(-1), corner, [cell]]))
+        shape.append(dist.shape)
+        data.append(dist.reshape(-1))
+    sizes = np.array([len(d) for d in data], dtype=np.int64)
+    return (raster_of, np.array(meta, dtype=np.float64).reshape(-1, 12), np.array(shape, dtype=np.int64).reshape(-1, 2),
+            np.cumsum(sizes) - sizes, np.concatenate(data) if data else np.zeros(0, dtype=np.float32))
+
+
+def _hit_proofs(occluders: Occluders, origin, cell_radius, centre, radius, length, unit, face, eps):
+    """(k,) bool: hidden_blocks' proofs for probes that hit `face`, by core/kernels.py (the same answers)."""
+    n = len(face)
+    crossing, need, which = np.empty((n, 3)), np.empty(n), np.empty(n, dtype=np.int64)
+    m = compiled.kernels().probe_crossings(origin, centre, cell_radius, radius, length, unit, face,
+                                           occluders.normal, occluders.offset, float(eps), crossing, need, which)
+    out = np.zeros(n, dtype=bool)
+    out[which[:m]] = region_fits(occluders, crossing[:m], face[which[:m]], need[:m], kernels=True)
+    return out
+
+
+def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, radius, eps, kernels: bool = False):
     """Whether the block from the cell sphere (origin, cell_radius) to the patch sphere (centre, radius) is
     proven hidden behind the polygon its probe ray hits first (see the module docstring).
 
     Parameters
     ----------
     origin, centre : (n, 3) float64; cell_radius, radius : (n,) float64; eps : the contract's epsilon
+    kernels : the tests after the probes in core/compiled.py's kernels (the same answers)
 
     Returns
     -------
@@ -400,6 +442,10 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     hit = face >= 0
     blocked[idx[hit]] = True
     idx, dist, face, unit = idx[hit], dist[hit], face[hit], unit[hit]
+    if kernels:
+        out[idx] = _hit_proofs(occluders, origin[idx], cell_radius[idx], centre[idx], radius[idx], length[idx],
+                               unit, face, eps)
+        return out, blocked
     n, d = occluders.normal[face], occluders.offset[face]
     s1 = np.einsum("ij,ij->i", n, origin[idx]) - d
     s2 = np.einsum("ij,ij->i", n, centre[idx]) - d
@@ -468,8 +514,9 @@ class BlockProofs:
     patches : measurability.Patches; sub : SubPatches or None
     """
 
-    def __init__(self, occluders, caster, positions, cell_radius, patches, sub, eps):
+    def __init__(self, occluders, caster, positions, cell_radius, patches, sub, eps, kernels=False):
         self.occluders, self.caster, self.positions, self.eps = occluders, caster, positions, eps
+        self.kernels = kernels
         self.cell_radius, self.patches = cell_radius, patches
         self.state = np.zeros((len(positions), len(patches.start)), dtype=np.int8)
         self.sub = sub if sub is not None and len(positions) * len(sub.size) <= MAX_BLOCK_STATES else None
@@ -480,7 +527,7 @@ class BlockProofs:
 
     def _probe(self, bp, centre, radius):
         hidden, blocked = hidden_blocks(self.occluders, self.caster, self.positions[bp],
-                                        np.full(len(bp), self.cell_radius), centre, radius, self.eps)
+                                        np.full(len(bp), self.cell_radius), centre, radius, self.eps, self.kernels)
         return hidden, blocked
 
     def hidden(self, pos, q):

@@ -131,3 +131,25 @@ def test_without_numba_the_planner_says_so_and_uses_numpy():
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True,
                          check=True).stdout.splitlines()
     assert out == ["False", f"compiled kernels turned off ({compiled.DISABLE_VARIABLE} is set): numpy"]
+
+
+@needs_numba
+def test_the_probes_prove_the_same_blocks_hidden_both_ways():
+    """occlusion.hidden_blocks from every cell of a tripod grid in rooms of brick walls to every patch, and to
+    every octant: the kernels prove the same blocks hidden as numpy, and many are."""
+    from core import occlusion
+    mesh = brick_wall_rooms()
+    sensor, samples, caster, cands = tls_case(mesh, n_samples=2000, n_cands=40)
+    patches = measurability.build_patches(samples.points, samples.normals, samples.weights)
+    sub = measurability.split_patches(samples.points, patches)
+    positions = np.unique(cands.position, axis=0)
+    for centre, radius in ((patches.centre, patches.radius), (sub.centre, sub.radius)):
+        pos, q = (x.reshape(-1) for x in np.meshgrid(np.arange(len(positions)), np.arange(len(radius)),
+                                                     indexing="ij"))
+        args = (mesh.occluders, caster, positions[pos], np.full(len(pos), 0.01), centre[q], radius[q],
+                mesh.epsilon)
+        hidden, blocked = occlusion.hidden_blocks(*args)
+        hidden_k, blocked_k = occlusion.hidden_blocks(*args, kernels=True)
+        assert hidden.sum() > 0.2 * len(pos) and (blocked & ~hidden).any()
+        np.testing.assert_array_equal(hidden_k, hidden)
+        np.testing.assert_array_equal(blocked_k, blocked)

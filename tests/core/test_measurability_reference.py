@@ -378,10 +378,11 @@ def test_view_cells_keep_the_rolls_of_a_position_together():
         assert len(np.unique(cell_of[position.reshape(-1) == p])) == 1
 
 
-def test_the_boundary_raster_decides_as_the_distance_to_every_boundary_edge():
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_the_boundary_raster_decides_as_the_distance_to_every_boundary_edge(kernels):
     """occlusion.region_fits (a region's raster of distances to its boundary, exact distances only near the
-    threshold) against the distance to each boundary edge computed here, with thresholds on both sides of it
-    and right at it."""
+    threshold; in numpy or by the kernel) against the distance to each boundary edge computed here, with
+    thresholds on both sides of it and right at it."""
     mesh = brick_wall_rooms()
     occ = mesh.occluders
     rng = np.random.default_rng(5)
@@ -397,7 +398,7 @@ def test_the_boundary_raster_decides_as_the_distance_to_every_boundary_edge():
         truth[k] = np.linalg.norm(x[k] - (e[:, 0] + t[:, None] * d), axis=1).min()
     assert (np.diff(occ.edge_start) >= occlusion.RASTER_MIN_EDGES).any()
     for need in (truth * rng.uniform(0.5, 1.5, len(x)), truth + 1e-6, truth - 1e-6, np.full(len(x), 0.3)):
-        np.testing.assert_array_equal(occlusion.region_fits(occ, x, face, need), truth >= need)
+        np.testing.assert_array_equal(occlusion.region_fits(occ, x, face, need, kernels=kernels), truth >= need)
     assert len(occ.rasters) >= 2                       # the two wall faces at least
 
 
