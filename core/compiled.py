@@ -127,3 +127,57 @@ def block_survivors(sensor, margin, vi, pi, patches, p, n, o, a, u, split=None, 
                            np.ascontiguousarray(split, dtype=np.bool_), np.ascontiguousarray(pos, dtype=np.int64),
                            sub_state, of_sample, *out)
     return out[0][:count], out[1][:count], out[2][:count], int(hidden)
+
+
+def flat_tree(tree):
+    """A core/triangle_tree.TriangleTree's arrays as kernels.cone_stops takes them (level by level in one
+    array): (node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri, leaf). A node's radius is
+    the tree's or its box's half diagonal, whichever is smaller (both bound its triangles; the tree's grow
+    level by level, a box's do not)."""
+    from .triangle_tree import LEAF
+    starts = np.arange(0, len(tree.tri), LEAF)
+    lo = np.minimum.reduceat(tree.tri.min(axis=1), starts, axis=0)
+    hi = np.maximum.reduceat(tree.tri.max(axis=1), starts, axis=0)
+    radii = []
+    for radius in tree.radius:
+        radii.append(np.minimum(radius, 0.5 * np.sqrt(np.einsum("ij,ij->i", hi - lo, hi - lo))))
+        if len(lo) > 1:                        # the parents' boxes, as TriangleTree.of pairs the nodes
+            odd = len(lo) % 2
+            lo = np.minimum(lo[0::2], np.concatenate([lo[1::2], lo[-1:]]) if odd else lo[1::2])
+            hi = np.maximum(hi[0::2], np.concatenate([hi[1::2], hi[-1:]]) if odd else hi[1::2])
+    sizes = np.array([len(r) for r in tree.radius], dtype=np.int64)
+    return (np.ascontiguousarray(np.concatenate(tree.centre)), np.concatenate(radii),
+            np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), np.ascontiguousarray(tree.leaf_centre),
+            np.ascontiguousarray(tree.leaf_radius), np.ascontiguousarray(tree.tri), LEAF)
+
+
+def cone_stops(flat, apex, target, radius, near=0.0):
+    """(q,) how far from each apex (q, 3) every segment to a point of the sphere (target (q, 3), radius (q,))
+    is free of the triangles of `flat` (`flat_tree`): kernels.cone_stops."""
+    out = np.empty(len(apex))
+    kernels().cone_stops(np.ascontiguousarray(apex, dtype=np.float64), np.ascontiguousarray(target, dtype=np.float64),
+                         np.ascontiguousarray(radius, dtype=np.float64),
+                         np.broadcast_to(np.asarray(near, dtype=np.float64), (len(apex),)), *flat, out)
+    return out
+
+
+def culled_blocks(sensor, patches, o, a, u, margin=None):
+    """measurability.cull_patches by the kernel, as the blocks that survive: (view (k,), patch (k,)) int64 in
+    view-major order, what np.nonzero of cull_patches' (b, P) gives."""
+    k = kernels()
+    kind, _ = sensor_parameters(sensor, margin)
+    lo, hi = map(float, sensor.range)
+    top = bottom = cone_half = 0.0
+    if sensor.type == "tls":
+        top, bottom = (math.radians(float(x)) for x in sensor.vertical_fov)
+    else:
+        th, tv = sensor.planning_half_angles(margin)
+        cone_half = math.atan(math.hypot(math.tan(th), math.tan(tv)))
+    reach = 1.0 / (float(sensor.angular_step) * float(sensor.min_density)) if sensor.min_density else math.inf
+    cpar = np.array([lo, hi, top, bottom, cone_half, math.radians(float(sensor.max_incidence)),
+                     float(sensor.baseline or 0.0), reach, 0.0])
+    n = len(o) * len(patches.radius)
+    view, patch = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    count = k.culled_blocks(kind, cpar, patches.centre, patches.radius, patches.normal, patches.cone,
+                            *(np.ascontiguousarray(x, dtype=np.float64) for x in (o, a, u)), view, patch)
+    return view[:count], patch[:count]

@@ -12,9 +12,10 @@ def row_norms(x) -> np.ndarray:
 
 
 def row_cross(x, y) -> np.ndarray:
-    """(k, 3) row-wise cross products of x, y (k, 3) (np.cross's generality costs several times more)."""
-    return np.stack([x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1], x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2],
-                     x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]], axis=1)
+    """(..., 3) cross products of the last axes of x, y (k, 3) or (3,) (np.cross's generality costs several
+    times more)."""
+    return np.stack([x[..., 1] * y[..., 2] - x[..., 2] * y[..., 1], x[..., 2] * y[..., 0] - x[..., 0] * y[..., 2],
+                     x[..., 0] * y[..., 1] - x[..., 1] * y[..., 0]], axis=-1)
 
 
 def point_segment_distance(w, d) -> np.ndarray:

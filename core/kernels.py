@@ -212,3 +212,206 @@ def regions_fit(x, region, need, edge_start, edges, raster_of, meta, shape, data
                 fits = False
                 break
         out[i] = fits
+
+
+@njit(inline="always", error_model="numpy")
+def point_triangle_distance(p0, p1, p2, tri, k):
+    """The distance from the point (p0, p1, p2) to triangle tri[k] (3, 3): geometry.point_triangle_distance's
+    closest-point regions (Ericson) for one point."""
+    a0, a1, a2 = tri[k, 0, 0], tri[k, 0, 1], tri[k, 0, 2]
+    ab0, ab1, ab2 = tri[k, 1, 0] - a0, tri[k, 1, 1] - a1, tri[k, 1, 2] - a2
+    ac0, ac1, ac2 = tri[k, 2, 0] - a0, tri[k, 2, 1] - a1, tri[k, 2, 2] - a2
+    ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    if d1 <= 0 and d2 <= 0:
+        c0, c1, c2 = a0, a1, a2
+    else:
+        bp0, bp1, bp2 = p0 - tri[k, 1, 0], p1 - tri[k, 1, 1], p2 - tri[k, 1, 2]
+        d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
+        d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
+        cp0, cp1, cp2 = p0 - tri[k, 2, 0], p1 - tri[k, 2, 1], p2 - tri[k, 2, 2]
+        d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
+        d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
+        va = d3 * d6 - d5 * d4
+        vb = d5 * d2 - d1 * d6
+        vc = d1 * d4 - d3 * d2
+        if d3 >= 0 and d4 <= d3:
+            c0, c1, c2 = tri[k, 1, 0], tri[k, 1, 1], tri[k, 1, 2]
+        elif d6 >= 0 and d5 <= d6:
+            c0, c1, c2 = tri[k, 2, 0], tri[k, 2, 1], tri[k, 2, 2]
+        elif vc <= 0 and d1 >= 0 and d3 <= 0:
+            t = d1 / (d1 - d3)
+            c0, c1, c2 = a0 + t * ab0, a1 + t * ab1, a2 + t * ab2
+        elif vb <= 0 and d2 >= 0 and d6 <= 0:
+            t = d2 / (d2 - d6)
+            c0, c1, c2 = a0 + t * ac0, a1 + t * ac1, a2 + t * ac2
+        elif va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
+            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            b0, b1, b2 = tri[k, 1, 0], tri[k, 1, 1], tri[k, 1, 2]
+            c0, c1, c2 = b0 + t * (tri[k, 2, 0] - b0), b1 + t * (tri[k, 2, 1] - b1), b2 + t * (tri[k, 2, 2] - b2)
+        else:
+            denom = va + vb + vc
+            v = vb / denom
+            w = vc / denom
+            c0, c1, c2 = a0 + v * ab0 + w * ac0, a1 + v * ab1 + w * ac1, a2 + v * ab2 + w * ac2
+    if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
+        c0, c1, c2 = a0, a1, a2
+    e0, e1, e2 = p0 - c0, p1 - c1, p2 - c2
+    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+
+
+@njit(inline="always", error_model="numpy")
+def sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
+    """Whether the sphere (apex + w, r) meets the cone from the apex around unit axis x with half-angle d
+    (sin_d, cos_d), dist = |w|; with a little slack, so that rounding never rules a sphere out."""
+    if dist <= r:
+        return True
+    sin_b = r / dist
+    cos_b = math.sqrt(max(0.0, 1.0 - sin_b * sin_b))
+    cos_t = (w0 * x0 + w1 * x1 + w2 * x2) / dist
+    return cos_t >= cos_d * cos_b - sin_d * sin_b - 1e-12
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def cone_stops(apex, target, radius, near, node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri,
+               leaf, out):
+    """How far from each apex (q, 3) the segments to the points of its sphere (target (q, 3), radius (q,)) are
+    free of triangles: the distance from the apex to the nearest triangle that may meet the cone from the apex
+    tangent to the sphere (every segment lies in it), out to |target - apex| + radius; 0 where the apex is in
+    the sphere.
+
+    The triangle tree (core/triangle_tree.py) flattened: level l's node spheres are node_centre, node_radius
+    [level_start[l]:level_start[l + 1]], level 0 the leaves (leaf j holds tri[leaf * j:][:leaf]), the last
+    level the root; node i of level l has children 2i and 2i + 1 on level l - 1. Each triangle has its own
+    bounding sphere (leaf_centre, leaf_radius). A node is opened only while it may meet the cone closer than
+    the nearest triangle found so far, nearer child first.
+    """
+    levels = len(level_start) - 1
+    stack_level = np.empty(4 * levels + 8, dtype=np.int64)
+    stack_node = np.empty(4 * levels + 8, dtype=np.int64)
+    m = len(tri)
+    for q in range(len(apex)):
+        e0, e1, e2 = apex[q, 0], apex[q, 1], apex[q, 2]
+        x0, x1, x2 = target[q, 0] - e0, target[q, 1] - e1, target[q, 2] - e2
+        length = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        if length <= radius[q]:
+            out[q] = 0.0
+            continue
+        x0, x1, x2 = x0 / length, x1 / length, x2 / length
+        sin_d = radius[q] / length
+        cos_d = math.sqrt(max(0.0, 1.0 - sin_d * sin_d))
+        best = length + radius[q] - near[q]
+        stack_level[0] = levels - 1
+        stack_node[0] = 0
+        top = 1
+        while top > 0:
+            top -= 1
+            lv = stack_level[top]
+            i = stack_node[top]
+            g = level_start[lv] + i
+            w0, w1, w2 = node_centre[g, 0] - e0, node_centre[g, 1] - e1, node_centre[g, 2] - e2
+            dist = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            r = node_radius[g]
+            if dist - r >= best or not sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
+                continue
+            if lv == 0:
+                for k in range(leaf * i, min(leaf * i + leaf, m)):
+                    v0, v1, v2 = leaf_centre[k, 0] - e0, leaf_centre[k, 1] - e1, leaf_centre[k, 2] - e2
+                    dk = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                    if dk - leaf_radius[k] >= best or \
+                            not sphere_meets_cone(v0, v1, v2, dk, leaf_radius[k], x0, x1, x2, sin_d, cos_d):
+                        continue
+                    dt = point_triangle_distance(e0, e1, e2, tri, k)
+                    if dt < best:
+                        best = dt
+                continue
+            size = level_start[lv] - level_start[lv - 1]
+            a, b = 2 * i, 2 * i + 1
+            if b < size:
+                # The nearer child on top of the stack: it is opened first and may prune the other.
+                ga, gb = level_start[lv - 1] + a, level_start[lv - 1] + b
+                da = (node_centre[ga, 0] - e0) ** 2 + (node_centre[ga, 1] - e1) ** 2 + (node_centre[ga, 2] - e2) ** 2
+                db = (node_centre[gb, 0] - e0) ** 2 + (node_centre[gb, 1] - e1) ** 2 + (node_centre[gb, 2] - e2) ** 2
+                if da < db:
+                    a, b = b, a
+                stack_level[top] = lv - 1
+                stack_node[top] = a
+                stack_level[top + 1] = lv - 1
+                stack_node[top + 1] = b
+                top += 2
+            elif a < size:
+                stack_level[top] = lv - 1
+                stack_node[top] = a
+                top += 1
+        # A hair less than the nearest triangle's distance, for its rounding.
+        out[q] = max(0.0, best - 1e-12 * (length + radius[q]))
+
+
+@njit(inline="always", error_model="numpy")
+def angle_to(x0, x1, x2, y0, y1, y2):
+    """measurability._angle for one pair: the angle between unit x and y (|y| > 0; nan counts as 0)."""
+    c = (x0 * y0 + x1 * y1 + x2 * y2) / math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    if c != c:
+        c = 1.0
+    return math.acos(-1.0 if c < -1.0 else (1.0 if c > 1.0 else c))
+
+
+@njit(inline="always", error_model="numpy")
+def sphere_delta(rho, dist):
+    """The half-angle a sphere of radius rho subtends at distance dist (pi from inside it)."""
+    if dist <= rho:
+        return math.pi
+    s = rho / dist
+    return math.asin(0.0 if not s > 0.0 else (1.0 if s > 1.0 else s))
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def culled_blocks(kind, cpar, centre, radius, normal, cone, o, a, u, out_view, out_patch):
+    """measurability.cull_patches' (view, patch) blocks that survive, in view-major order (np.nonzero's).
+
+    cpar : (9,) float64, [lo, hi, top, bottom, cone_half, max_incidence, baseline, density_reach (inf: none), 0]
+    centre, radius, normal, cone : the patches' spheres and normal cones; o, a, u : (b, 3) the views
+    out_view, out_patch : (>= b * P,) int64. Returns how many blocks were written.
+    """
+    count = 0
+    lo, hi, top, bottom, cone_half, max_inc, baseline, reach = (cpar[0], cpar[1], cpar[2], cpar[3], cpar[4],
+                                                                 cpar[5], cpar[6], cpar[7])
+    for b in range(len(o)):
+        o0, o1, o2 = o[b, 0], o[b, 1], o[b, 2]
+        a0, a1, a2 = a[b, 0], a[b, 1], a[b, 2]
+        r0 = a1 * u[b, 2] - a2 * u[b, 1]
+        r1 = a2 * u[b, 0] - a0 * u[b, 2]
+        r2 = a0 * u[b, 1] - a1 * u[b, 0]
+        k0, k1, k2 = o0 + baseline * r0, o1 + baseline * r1, o2 + baseline * r2
+        for p in range(len(radius)):
+            rho = radius[p]
+            w0, w1, w2 = centre[p, 0] - o0, centre[p, 1] - o1, centre[p, 2] - o2
+            dc = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            delta = sphere_delta(rho, dc)
+            if kind == TLS:
+                if not (dc + rho >= lo and dc - rho <= hi):
+                    continue
+                zen = angle_to(0.0, 0.0, 1.0, w0, w1, w2)
+                if not (zen + delta >= top and zen - delta <= math.pi - bottom):
+                    continue
+            else:
+                zc = w0 * a0 + w1 * a1 + w2 * a2
+                if not (zc + rho >= lo and zc - rho <= hi):
+                    continue
+                if not angle_to(a0, a1, a2, w0, w1, w2) <= cone_half + delta:
+                    continue
+            n0, n1, n2 = normal[p, 0], normal[p, 1], normal[p, 2]
+            if not angle_to(n0, n1, n2, -w0, -w1, -w2) <= max_inc + (cone[p] + delta):
+                continue
+            if kind == TRIANGULATION:
+                c0, c1, c2 = centre[p, 0] - k0, centre[p, 1] - k1, centre[p, 2] - k2
+                dcam = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+                if not angle_to(n0, n1, n2, -c0, -c1, -c2) <= max_inc + cone[p] + sphere_delta(rho, dcam):
+                    continue
+            if not dc - rho <= reach:
+                continue
+            out_view[count] = b
+            out_patch[count] = p
+            count += 1
+    return count

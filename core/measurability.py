@@ -250,6 +250,9 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
 PROOF_PATCH_SIZE = 8
 PROOF_REACH = 4.0
 PROOF_VOXEL = 0.25
+# A block's shaft is tried only for at least this many segments that would need rays (a compiled shaft costs
+# about 10 us on the bunny, a ray on Blender's BVH tree about 3.5 us with its Python call).
+PROOF_MIN_SEGMENTS = 3
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
 HIERARCHICAL_MIN_PAIRS = 10_000_000
@@ -267,8 +270,20 @@ MAX_WORKERS = 8
 
 
 def _proven_stops(field, patches, emitter, patch):
-    """(k,) how far from each emitter (k, 3) towards its patch (k,) the shaft is proven empty (0: not at all)."""
+    """(k,) how far from each emitter (k, 3) towards its patch (k,) the shaft is proven empty (0: not at all):
+    by the distance bound's sphere tracing, or with the kernels (`field` a compiled.flat_tree) exactly, to the
+    nearest triangle that may meet the cone."""
+    if isinstance(field, tuple):
+        return compiled.cone_stops(field, emitter, patches.centre[patch], patches.radius[patch])
     return field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
+
+
+def _rounded_down(stop):
+    """(k,) float32 stops no larger than the float64 `stop` (k,): a stop rounded up could claim a hair too much."""
+    out = stop.astype(np.float32)
+    high = out.astype(np.float64) > stop
+    out[high] = np.nextafter(out[high], np.float32(0))
+    return out
 
 
 def _near_free(clearance, points, rows, emitter, stop):
@@ -447,19 +462,23 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         t = time.perf_counter()
         tree = TriangleTree.of(mesh.vertices, mesh.faces)
         rho = float(np.median(patches.radius))
-        field = DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
+        field = compiled.flat_tree(tree) if kernels else DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
         reach = PROOF_REACH * rho
         clearance = visibility_proofs.LocalClearance.of(tree, p, n, samples.faces, sensor.max_incidence, reach)
         # Per (position, patch): the laser's far part, -1 not tried yet, else the stop distance (0 = unproven).
         laser_stop = np.full((len(positions), P), -1.0, dtype=np.float32)
+        sample_patch = np.empty(s, dtype=np.int64)
+        sample_patch[patches.order] = np.repeat(np.arange(P), patches.size)
         stats.update(segments_proven=0, blocks_tried=0, seconds_proofs=time.perf_counter() - t)
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
             raise PlanCancelled("measurability cancelled")
         v1 = min(v, v0 + block)
         t = time.perf_counter()
-        keep = cull_patches(sensor, patches, o[v0:v1], a[v0:v1], u[v0:v1], margin)
-        vi, pi = np.nonzero(keep)
+        if kernels:
+            vi, pi = compiled.culled_blocks(sensor, patches, o[v0:v1], a[v0:v1], u[v0:v1], margin)
+        else:
+            vi, pi = np.nonzero(cull_patches(sensor, patches, o[v0:v1], a[v0:v1], u[v0:v1], margin))
         vi += v0
         stats["seconds_culling"] += time.perf_counter() - t
         split = None
@@ -470,18 +489,10 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             vi, pi = vi[~behind], pi[~behind]
             split = prover.split(position_id[vi], pi) if prover.sub is not None else None
             stats["seconds_occlusion"] += time.perf_counter() - t
-        if proofs and len(vi):
-            t = time.perf_counter()
-            pos = position_id[vi]
-            fresh = laser_stop[pos, pi] < 0
-            if fresh.any():
-                key = np.unique(pos[fresh] * P + pi[fresh])
-                laser_stop[key // P, key % P] = _proven_stops(field, patches, positions[key // P], key % P)
-                stats["blocks_tried"] += len(key)
-            block_laser = laser_stop[pos, pi].astype(np.float64)
-            block_camera = _proven_stops(field, patches, camera_positions(sensor, o[vi], a[vi], u[vi]), pi) \
-                if two_emitters else None
-            stats["seconds_proofs"] += time.perf_counter() - t
+        if proofs:
+            # Each block's shaft is tried when a pair of it first needs a ray: the laser's per (position,
+            # patch), kept for the position's other views; the camera's per (view, patch), NaN until tried.
+            block_camera = np.full(len(vi), np.nan) if two_emitters else None
         sizes = patches.size[pi]
         stats["pairs_after_culling"] += int(sizes.sum())
         ends = np.cumsum(sizes)
@@ -507,7 +518,23 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     position_id)
             proven = None
             if proofs:
-                proven = _near_free(clearance, pv, row, ov, block_laser[block_of])
+                t_proofs = time.perf_counter()
+                pos = position_id[vi[block_of]]
+                fresh = laser_stop[pos, pi[block_of]] < 0
+                if fresh.any():
+                    # Blocks with fewer than PROOF_MIN_SEGMENTS segments (a position's rolls share theirs) are
+                    # left to their rays: below that a shaft costs more than the rays it could save.
+                    segment = np.unique(pos[fresh] * s + row[fresh])
+                    seg_pos, seg_row = np.divmod(segment, s)
+                    key, count = np.unique(seg_pos * P + sample_patch[seg_row], return_counts=True)
+                    laser_stop[key // P, key % P] = 0.0
+                    key = key[count >= PROOF_MIN_SEGMENTS]
+                    laser_stop[key // P, key % P] = _rounded_down(
+                        _proven_stops(field, patches, positions[key // P], key % P))
+                    stats["blocks_tried"] += len(key)
+                proven = _near_free(clearance, pv, row, ov, laser_stop[pos, pi[block_of]].astype(np.float64))
+                t += time.perf_counter() - t_proofs            # the proofs' time is theirs, not the tests'
+                stats["seconds_proofs"] += time.perf_counter() - t_proofs
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
@@ -518,7 +545,19 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             if two_emitters:
                 view, row, pv = view[free], row[free], pv[free]
                 cam = camera_positions(sensor, ov[free], av[free], uv[free])
-                proven = _near_free(clearance, pv, row, cam, block_camera[block_of[free]]) if proofs else None
+                proven = None
+                if proofs:
+                    t_proofs = time.perf_counter()
+                    blocks = block_of[free]
+                    fresh, count = np.unique(blocks[np.isnan(block_camera[blocks])], return_counts=True)
+                    block_camera[fresh] = 0.0
+                    fresh = fresh[count >= PROOF_MIN_SEGMENTS]
+                    block_camera[fresh] = _proven_stops(field, patches, camera_positions(
+                        sensor, o[vi[fresh]], a[vi[fresh]], u[vi[fresh]]), pi[fresh])
+                    stats["blocks_tried"] += len(fresh)
+                    proven = _near_free(clearance, pv, row, cam, block_camera[blocks])
+                    t += time.perf_counter() - t_proofs        # not the visibility rays'
+                    stats["seconds_proofs"] += time.perf_counter() - t_proofs
                 free = _rays_free(caster, eps, stats, cam, pv, proven)
             rows_out.append(row[free].astype(np.int32))
             cols_out.append(view[free].astype(np.int32))

@@ -153,3 +153,23 @@ def test_the_probes_prove_the_same_blocks_hidden_both_ways():
         assert hidden.sum() > 0.2 * len(pos) and (blocked & ~hidden).any()
         np.testing.assert_array_equal(hidden_k, hidden)
         np.testing.assert_array_equal(blocked_k, blocked)
+
+
+@needs_numba
+@pytest.mark.parametrize("name, method", [("desktop-triangulation", "normal-offset"), ("dslr-24mp", "view-sphere"),
+                                          ("phase-shift-tls", "tripod-grid")])
+def test_the_culling_kernel_keeps_the_blocks_cull_patches_keeps(name, method):
+    mesh = TargetMesh.from_arrays(*two_blocks()) if method != "tripod-grid" else brick_wall_rooms()
+    sensor = preset(name)
+    if sensor.type == "camera":
+        sensor = sensor.with_overrides(range=(0.1, 0.5), min_density=2000.0)
+    samples = sample_surface(mesh, 3000, seed=1)
+    cands = generate(method, mesh, sensor, 300, seed=1, caster=make_caster("numpy", mesh.vertices, mesh.faces))
+    patches = measurability.build_patches(samples.points, samples.normals, samples.weights)
+    for margin in (None, 0.0):
+        keep = measurability.cull_patches(sensor, patches, cands.position, cands.direction, cands.up, margin)
+        view, patch = compiled.culled_blocks(sensor, patches, cands.position, cands.direction, cands.up, margin)
+        expected = np.nonzero(keep)
+        assert 0.01 * keep.size < len(expected[0]) < keep.size
+        np.testing.assert_array_equal(view, expected[0])
+        np.testing.assert_array_equal(patch, expected[1])

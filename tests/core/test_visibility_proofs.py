@@ -18,6 +18,7 @@ from core.triangle_tree import TriangleTree
 from core.visibility_proofs import AZIMUTH_BINS, LocalClearance, max_sin_elevation
 from helpers import box, merge, quad
 from reference import moller_trumbore_first_hit, reference_matrix
+from optional_packages import KERNELS, needs_numba
 from test_measurability_reference import against_reference, two_blocks
 
 
@@ -104,8 +105,10 @@ def _inside(mesh, face, p):
 
 @pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
                                                  ("dslr-24mp", "view-sphere")])
-def test_hierarchical_matrix_equals_independent_evaluation(sensor_name, method):
-    m, expected = against_reference(sensor_name, method, 300, 60, method="hierarchical")
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_hierarchical_matrix_equals_independent_evaluation(sensor_name, method, kernels):
+    """(With the kernels the far parts are the exact cone stops, kernels.cone_stops, not the distance bound's.)"""
+    m, expected = against_reference(sensor_name, method, 300, 60, method="hierarchical", kernels=kernels)
     assert expected.sum() > 300
     assert (m.to_dense() != expected).sum() == 0
     culled, _ = against_reference(sensor_name, method, 300, 60, method="culling")
@@ -114,7 +117,8 @@ def test_hierarchical_matrix_equals_independent_evaluation(sensor_name, method):
     assert m.stats["rays_cast"] < culled.stats["rays_cast"]
 
 
-def test_hierarchical_matrix_in_a_room_equals_independent_evaluation():
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_hierarchical_matrix_in_a_room_equals_independent_evaluation(kernels):
     v, f = box((-2, -3, 0), (2, 3, 2.5), inward=True)
     v2, f2 = box((0.5, 0.5, 0), (1.2, 1.4, 0.8))
     mesh = TargetMesh.from_arrays(*merge((v, f), (v2, f2)))
@@ -122,7 +126,8 @@ def test_hierarchical_matrix_in_a_room_equals_independent_evaluation():
     samples = sample_surface(mesh, 400, seed=4)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
     cands = generate("tripod-grid", mesh, sensor, 12, seed=4, caster=caster)
-    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical")
+    m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical",
+                              kernels=kernels)
     expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
                                 sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
     assert expected.sum() > 400
@@ -138,3 +143,45 @@ def test_unknown_method_is_refused():
     with pytest.raises(ValueError, match="unknown measurability method 'fast'"):
         measurability.compute(samples, cands, sensor, NumpyRayCaster(mesh.vertices, mesh.faces), mesh.epsilon,
                               method="fast")
+
+
+@needs_numba
+def test_cone_stops_are_the_nearest_triangle_that_may_meet_the_cone():
+    """kernels.cone_stops on the two blocks from random apexes to random spheres on the surface: no segment from
+    the apex to a point of the sphere meets a triangle nearer than the stop; and the stop is at least the
+    distance to the nearest triangle whose own bounding sphere meets the cone, found here over every triangle
+    (the tree may rule out more: a triangle lies in its node's sphere, its bounding sphere need not)."""
+    from core import compiled
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    tree = TriangleTree.of(mesh.vertices, mesh.faces)
+    rng = np.random.default_rng(7)
+    samples = sample_surface(mesh, 400, seed=7)
+    apex = samples.points + samples.normals * rng.uniform(0.02, 0.3, (400, 1)) + rng.normal(scale=0.05, size=(400, 3))
+    radius = rng.uniform(0.001, 0.02, 400)
+    stops = compiled.cone_stops(compiled.flat_tree(tree), apex, samples.points, radius)
+    tri = mesh.vertices[mesh.faces]
+    centre = 0.5 * (tri.min(axis=1) + tri.max(axis=1))
+    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    tight = 0
+    for q in range(len(apex)):
+        axis = samples.points[q] - apex[q]
+        length = np.linalg.norm(axis)
+        w = centre - apex[q]
+        dist = np.linalg.norm(w, axis=1)
+        angle = np.arccos(np.clip(w @ axis / (dist * length), -1, 1))
+        meets = (dist <= reach) | (angle <= np.arcsin(radius[q] / length) + np.arcsin(np.minimum(reach / dist, 1)))
+        expected = min(length + radius[q], nearest_triangle_distance(apex[q][None], tri[meets])[0]) \
+            if meets.any() else length + radius[q]
+        assert expected * (1 - 1e-9) <= stops[q] <= length + radius[q]
+        # Segments to points of the sphere (its centre, its surface, inside): no hit nearer than the stop.
+        offsets = rng.normal(size=(200, 3))
+        offsets *= radius[q] * rng.uniform(0, 1, (200, 1)) ** (1 / 3) / np.linalg.norm(offsets, axis=1)[:, None]
+        offsets[:50] *= radius[q] / np.linalg.norm(offsets[:50], axis=1)[:, None]
+        d = samples.points[q] + np.vstack([np.zeros((1, 3)), offsets]) - apex[q]
+        hit, _ = caster.first_hit(np.repeat(apex[q][None], len(d), axis=0), d / np.linalg.norm(d, axis=1)[:, None],
+                                  np.linalg.norm(d, axis=1))
+        assert (hit >= stops[q]).all()
+        tight += expected < length - radius[q] and stops[q] < length - radius[q]
+    # Many cones meet something before their sphere (another block, the floor), and the stop says so.
+    assert 0.1 * len(apex) < tight
