@@ -217,7 +217,7 @@ def straightforward_views(n_views: int, subset, seed: int):
     return np.sort(np.random.default_rng(seed).choice(n_views, int(subset), replace=False))
 
 
-def run_method(method, samples, cands, sensor, caster, eps, views=None, mesh=None):
+def run_method(method, samples, cands, sensor, caster, eps, views=None, mesh=None, proof_min_segments=None):
     """The matrix by `method`.
 
     'straightforward' (benchmarks/straightforward.py); 'culling': compute as the pipeline calls it
@@ -238,6 +238,8 @@ def run_method(method, samples, cands, sensor, caster, eps, views=None, mesh=Non
         kw["method"] = "hierarchical" if method == "hierarchical" else "culling"
     if method in ("hierarchical", "occlusion") and "mesh" in params:
         kw["mesh"] = mesh
+    if method == "hierarchical" and proof_min_segments is not None:
+        kw["proof_min_segments"] = proof_min_segments
     return measurability.compute(samples, cands, sensor, caster, eps, **kw)
 
 
@@ -258,7 +260,7 @@ def plain(x):
     return x if x is None or isinstance(x, str) else repr(x)
 
 
-def _method_worker(conn, inputs_path, method, backend, views, out_path):
+def _method_worker(conn, inputs_path, method, backend, views, proof_min_segments, out_path):
     """Child: one method on one backend; sends ('started',), then ('done', result) or ('error', text)."""
     try:
         mesh, samples, cands, sensor, info = load_inputs(inputs_path)
@@ -269,7 +271,7 @@ def _method_worker(conn, inputs_path, method, backend, views, out_path):
         before = peak_mb()
         conn.send(("started",))
         t, c = time.perf_counter(), time.process_time()
-        m = run_method(method, samples, cands, sensor, caster, info["eps"], views, mesh)
+        m = run_method(method, samples, cands, sensor, caster, info["eps"], views, mesh, proof_min_segments)
         seconds, cpu = time.perf_counter() - t, time.process_time() - c
         peak = peak_mb()
         np.savez(out_path, indptr=m.indptr, indices=m.indices, n_rows=m.n_rows)
@@ -434,8 +436,10 @@ def summary(results, backends, methods):
     widths = [12, 7] + [max(19, len(m) + 2) for m in methods] + [max(17, len(m) + 2) for m in others] \
         + [max(17, len(m) + 9) for m in others]
     if "culling" in methods and "hierarchical" in methods:
-        head += ["hier / culling", "target"]
-        widths += [14, 16]
+        head += ["hier / culling"]
+        widths += [14]
+    head += ["planner's target"]
+    widths += [28]
     rows = []
     for case in dict.fromkeys(r["case"] for r in results):
         for backend in backends:
@@ -463,15 +467,27 @@ def summary(results, backends, methods):
                 ratio = "-"
                 if cul and hie and cul["status"] == hie["status"] == "done":
                     ratio = f"{cul['seconds'] / max(hie['seconds'], 1e-9):.2f}x"
-                target = "-"
-                if (case, backend) in TARGETS:
-                    limit = TARGETS[(case, backend)]
-                    target = f"< {limit:g} s"
-                    if hie and hie["status"] == "done":
-                        target += ": " + ("met" if hie["seconds"] < limit else "NOT met")
-                row += [ratio, target]
+                row += [ratio]
+            # Issue 10's bound, on the row of the method the planner runs there (measurability.auto_method
+            # with the mesh: the hierarchical proofs, or culling with the probes, the "occlusion" row).
+            target = "-"
+            if (case, backend) in TARGETS:
+                any_row = next(iter(by.values()))
+                planner = planner_method(backend, any_row["samples"], any_row["candidates"])
+                limit, r = TARGETS[(case, backend)], by.get(planner)
+                target = f"< {limit:g} s ({planner})"
+                if r and r["status"] == "done":
+                    target += ": " + ("met" if r["seconds"] < limit else "NOT met")
+            row += [target]
             rows.append(row)
     return table(rows, head, widths)
+
+
+def planner_method(backend: str, samples: int, candidates: int) -> str:
+    """The benchmark's method name for what the planner runs on this backend and size (with the mesh)."""
+    from core import measurability
+    chosen = measurability.auto_method(backend, samples, candidates, True)
+    return "occlusion" if chosen == "culling" else chosen
 
 
 def main(argv=None):
@@ -490,6 +506,9 @@ def main(argv=None):
                     help="run each (case, backend, method) N times, each in a fresh child, and report the fastest "
                          "(default 1; the machine is shared)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--proof-min-segments", type=int, metavar="K",
+                    help="hierarchical: try a block's shaft from K segments that need rays on (1: every shaft, "
+                         "the fewest rays; default measurability.PROOF_MIN_SEGMENTS)")
     ap.add_argument("--case-limit", type=float, default=0.0, metavar="SECONDS",
                     help="kill a child after this many seconds of its method (default: no limit)")
     ap.add_argument("--json", metavar="OUT", help="write every result as JSON")
@@ -516,6 +535,9 @@ def main(argv=None):
           f"{', '.join(backends)}; methods {', '.join(args.methods)}; measurability.compute "
           + ("takes method=" if hier_ok else "has no `method` parameter: culling = compute(), hierarchical not "
              "available") + ("; it takes mesh= (core/occlusion.py)" if "mesh" in params else ""))
+    from core import compiled, measurability
+    print(f"pair stage: {compiled.status()[1]} from {measurability.KERNEL_MIN_PAIRS:,} pairs on; hierarchical "
+          f"shafts from {args.proof_min_segments or measurability.PROOF_MIN_SEGMENTS} segments a block")
     print(f"parent resident {peak_mb():.0f} MB (a child's ru_maxrss starts there)")
     print("columns: measurable = pairs in the matrix; rays = visibility rays cast; seconds = the method's call; "
           "cpu s = its CPU seconds (process_time); peak MB = the child's ru_maxrss, +MB = the method's rise of it; "
@@ -556,8 +578,9 @@ def main(argv=None):
                         r["status"] = "unavailable"
                     else:
                         v = views if method == "straightforward" else None
-                        status, payload, wall = run_repeated(args.repeat, (inputs_path, method, backend, v, out_path),
-                                                             args.case_limit)
+                        status, payload, wall = run_repeated(
+                            args.repeat, (inputs_path, method, backend, v, args.proof_min_segments, out_path),
+                            args.case_limit)
                         r.update(status=status, wall=wall)
                         if status == "done":
                             r.update(payload)
@@ -606,7 +629,8 @@ def main(argv=None):
     print("seconds as wall / CPU (the child's process_time: less disturbed by other work on the machine); "
           "speed-ups, wall / CPU, against straightforward on the same backend (x = straightforward s / s) and against "
           "straightforward on BVH (x bvh-sf, as issue 10's table: 1.44x BVH, 4.55x Embree for culling on bunny "
-          "2,000 x 2,000); hier / culling = culling s / hierarchical s; target = issue 10's bound on hierarchical")
+          "2,000 x 2,000); hier / culling = culling s / hierarchical s; planner's target = issue 10's bound on "
+          "the method the planner runs there (measurability.auto_method)")
     print(summary(results, backends, args.methods))
     if args.json:
         for r in results:

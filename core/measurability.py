@@ -393,7 +393,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             margin: float | None = None, progress=None, should_cancel=None,
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
             mesh=None, method: str = "culling", workers: int | None = None,
-            patches: Patches | None = None, kernels: bool | None = None) -> SparseBoolMatrix:
+            patches: Patches | None = None, kernels: bool | None = None,
+            proof_min_segments: int = PROOF_MIN_SEGMENTS) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -417,6 +418,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         share one build)
     kernels : expand and test the pairs in core/compiled.py's kernels (the same pairs); None: where numba is
         installed, from KERNEL_MIN_PAIRS pairs on
+    proof_min_segments : the hierarchical method tries a block's shaft for at least this many segments that
+        would need rays (1: every block's, the fewest rays)
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
@@ -438,7 +441,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,
                                 chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method,
-                                patches=patches, kernels=kernels)
+                                patches=patches, kernels=kernels, proof_min_segments=proof_min_segments)
     proofs = method == "hierarchical"
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
@@ -522,13 +525,13 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                 pos = position_id[vi[block_of]]
                 fresh = laser_stop[pos, pi[block_of]] < 0
                 if fresh.any():
-                    # Blocks with fewer than PROOF_MIN_SEGMENTS segments (a position's rolls share theirs) are
+                    # Blocks with fewer than proof_min_segments segments (a position's rolls share theirs) are
                     # left to their rays: below that a shaft costs more than the rays it could save.
                     segment = np.unique(pos[fresh] * s + row[fresh])
                     seg_pos, seg_row = np.divmod(segment, s)
                     key, count = np.unique(seg_pos * P + sample_patch[seg_row], return_counts=True)
                     laser_stop[key // P, key % P] = 0.0
-                    key = key[count >= PROOF_MIN_SEGMENTS]
+                    key = key[count >= proof_min_segments]
                     laser_stop[key // P, key % P] = _rounded_down(
                         _proven_stops(field, patches, positions[key // P], key % P))
                     stats["blocks_tried"] += len(key)
@@ -551,7 +554,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     blocks = block_of[free]
                     fresh, count = np.unique(blocks[np.isnan(block_camera[blocks])], return_counts=True)
                     block_camera[fresh] = 0.0
-                    fresh = fresh[count >= PROOF_MIN_SEGMENTS]
+                    fresh = fresh[count >= proof_min_segments]
                     block_camera[fresh] = _proven_stops(field, patches, camera_positions(
                         sensor, o[vi[fresh]], a[vi[fresh]], u[vi[fresh]]), pi[fresh])
                     stats["blocks_tried"] += len(fresh)
