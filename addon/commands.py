@@ -445,7 +445,7 @@ def summary(result):
         f"matrix      {d['candidates']['count']} candidates x {cov['points']} samples, "
         f"{stats['pairs_measurable']} measurable pairs, {stats['rays_cast']} rays ({result.backend}"
         + (f", {stats['workers']} threads" if stats.get("workers", 1) > 1 else "")
-        + (", compiled pair tests" if stats.get("kernels") == "numba" else "") + ")",
+        + (", compiled kernels" if stats.get("kernels") == "numba" else "") + ")",
         "time        " + ", ".join(f"{k} {t[k]:.2f} s" for k in ("sampling", "candidates", "measurability",
                                                                    "connecting", "covering", "tour", "total")
                                        if k in t),

@@ -14,7 +14,11 @@ class BVHRayCaster:
     """
 
     name = "bvh"
-    thread_safe = False         # every ray is a Python call holding the GIL: threads would only take turns
+    # Every ray is a Python call holding the GIL: threads' rays take turns (on one tree, read only), while the
+    # hierarchical proofs' compiled shafts run alongside (bunny 10,000^2: 44.7 s on one thread, 30.9 s on 2;
+    # culling, nearly all rays, gains nothing: measurability.workers_for).
+    thread_safe = True
+    holds_gil = True
 
     def __init__(self, vertices, faces):
         self.tree = BVHTree.FromPolygons(np.asarray(vertices, dtype=np.float64).tolist(),

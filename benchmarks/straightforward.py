@@ -6,7 +6,8 @@ The reference the speed-ups of issue 10 are measured against (benchmarks/hierarc
    the project's one implementation of them) vectorized over all s samples, the view's o, a, u broadcast
    to (s, 3) without copying;
 2. one visibility ray per pair that passes, from the laser at o (`core.raycast.segments_free`, the contract's
-   "first hit at distance >= |q - p| - eps"), all of the view's rays in one `first_hit` call;
+   "first hit at distance >= |q - p| - eps"), all of the view's rays in one call (on Embree made in its frame
+   by the compiled kernels where numba is installed, as `compute` makes its rays at scale);
 3. for triangulation, one more ray from the camera at o + baseline * (a x u)
    (`core.measurability.camera_positions`) for each pair the laser sees.
 
@@ -32,7 +33,7 @@ ROOT = os.path.dirname(HERE)
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)       # a benchmark module: core as a top-level package
 
-from core import measurability
+from core import compiled, measurability
 from core.raycast import segments_free
 from core.sparse import SparseBoolMatrix
 
@@ -67,6 +68,7 @@ def straightforward_matrix(samples, candidates, sensor, caster, eps: float, marg
              "pairs_after_tests": 0, "rays_cast": 0, "pairs_measurable": 0, "seconds_tests": 0.0,
              "seconds_visibility": 0.0}
     rows_out, cols_out = [], []
+    kernels = compiled.available()
     for j in views:
         j = int(j)
         t = time.perf_counter()
@@ -78,12 +80,12 @@ def straightforward_matrix(samples, candidates, sensor, caster, eps: float, marg
         stats["seconds_tests"] += time.perf_counter() - t
         t = time.perf_counter()
         k = len(rows)
-        rows = rows[segments_free(caster, np.broadcast_to(o_all[j], (k, 3)), p[rows], eps)]
+        rows = rows[segments_free(caster, np.broadcast_to(o_all[j], (k, 3)), p[rows], eps, kernels)]
         stats["rays_cast"] += k
         if two_emitters:
             camera = measurability.camera_positions(sensor, o_all[j], a_all[j], u_all[j])
             k = len(rows)
-            rows = rows[segments_free(caster, np.broadcast_to(camera, (k, 3)), p[rows], eps)]
+            rows = rows[segments_free(caster, np.broadcast_to(camera, (k, 3)), p[rows], eps, kernels)]
             stats["rays_cast"] += k
         stats["seconds_visibility"] += time.perf_counter() - t
         rows_out.append(rows.astype(np.int32))

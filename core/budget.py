@@ -193,6 +193,7 @@ class Shape:
     caster : str, the ray caster's name ('bvh': the measurability's proofs at scale, measurability.auto_method)
     thread_safe : bool, the caster may be shared between threads (the measurability's view cells then run on
         measurability.workers_for threads, each with its own loop's working set)
+    holds_gil : bool, the caster's rays hold the GIL (measurability.workers_for)
     """
 
     method: str
@@ -203,6 +204,7 @@ class Shape:
     cast_bytes: float = 0.0
     caster: str = ""
     thread_safe: bool = False
+    holds_gil: bool = False
 
 
 @dataclass(frozen=True)
@@ -264,7 +266,7 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
         + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES) + RASTER_BYTES
     if measure_method == "hierarchical":
         states += HIERARCHICAL_BYTES + HIERARCHICAL_BLOCK_SHARE * v * s
-    loops = measurability.workers_for(shape.thread_safe, s, v, measure_method) \
+    loops = measurability.workers_for(shape.thread_safe, s, v, measure_method, shape.holds_gil) \
         * (MEASURE_LOOP_BYTES + shape.cast_bytes)
     out["measurability"] = kept_samples + kept_views + max(
         PATCH_BUILD_BYTES * s,
@@ -575,7 +577,8 @@ def shape_of(settings, caster=None, footprint_share: float = FOOTPRINT_SPARSE_SH
         cast = NUMPY_CAST_ENTRY_BYTES * float(getattr(caster, "chunk", 2_000_000))
     return Shape(method=settings.method, solver=settings.solver, threshold=float(settings.registration_threshold),
                  footprint=settings.sensor.fov is not None, footprint_share=footprint_share, cast_bytes=cast,
-                 caster=str(getattr(caster, "name", "")), thread_safe=bool(getattr(caster, "thread_safe", False)))
+                 caster=str(getattr(caster, "name", "")), thread_safe=bool(getattr(caster, "thread_safe", False)),
+                 holds_gil=bool(getattr(caster, "holds_gil", False)))
 
 
 def format_bytes(n: float) -> str:

@@ -1,10 +1,13 @@
 """Compiled kernels (numba), an optional accelerator: detected once, numpy where it is missing.
 
-The measurability's per-pair work, expanding the (view, patch) blocks that survive culling into (view, sample)
-pairs and testing each against the contract's constraints, is a few dozen flops a pair that numpy spreads over
-a dozen temporaries of the chunk's size; one loop does it in a pass over the pairs, without the GIL
-(`core/kernels.py`). The results are the same pairs as `measurability.pair_constraints`' (the same float64
-operations in the same order). `available()` says whether the kernels can run; `status()` says why not.
+The measurability's per-pair and per-block work (culling the (view, patch) blocks, expanding the survivors into
+(view, sample) pairs and testing each against the contract's constraints, the probes' proofs, Embree's rays in
+its own frame) is a few dozen flops an item that numpy spreads over a dozen temporaries of the chunk's size;
+one loop does each in a pass, without the GIL (`core/kernels.py`), with the same answers as the numpy function
+it stands for (the same float64 operations in the same order). The hierarchical proofs' exact shafts
+(`kernels.cone_stops`) have no numpy twin: numpy sphere-traces a distance bound instead, which proves fewer
+segments (the same matrix, more rays). `available()` says whether the kernels can run; `status()` says why
+not.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import importlib.util
 import math
 import os
 import sys
+import threading
 
 import numpy as np
 
@@ -20,6 +24,8 @@ import numpy as np
 DISABLE_VARIABLE = "SCAN_PLANNER_NO_NUMBA"
 
 _STATUS = None
+# The first load and the detection happen once, whichever thread asks first (the measurability's cells may).
+_LOCK = threading.RLock()
 # The kernels' module is loaded under this one name, whatever package imported core ("core" in the tests and
 # the command line, the extension's package inside Blender): numba's disk cache records the module's name and
 # imports it again when it loads a kernel, and one file must not be cached under two names.
@@ -29,23 +35,27 @@ KERNEL_MODULE = "scan_planner_kernels"
 def kernels():
     """core/kernels.py as the module KERNEL_MODULE, loaded once (ImportError where numba is missing)."""
     module = sys.modules.get(KERNEL_MODULE)
-    if module is None:
-        spec = importlib.util.spec_from_file_location(KERNEL_MODULE,
-                                                      os.path.join(os.path.dirname(__file__), "kernels.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[KERNEL_MODULE] = module
-        try:
+    if module is not None:
+        return module
+    with _LOCK:
+        module = sys.modules.get(KERNEL_MODULE)
+        if module is None:
+            spec = importlib.util.spec_from_file_location(KERNEL_MODULE,
+                                                          os.path.join(os.path.dirname(__file__), "kernels.py"))
+            module = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(module)
-        except BaseException:
-            del sys.modules[KERNEL_MODULE]
-            raise
+            sys.modules[KERNEL_MODULE] = module        # only once whole: no thread sees it half made
     return module
 
 
 def status():
     """(available, message): whether the numba kernels can be used; detected once."""
     global _STATUS
-    if _STATUS is None:
+    if _STATUS is not None:
+        return _STATUS
+    with _LOCK:
+        if _STATUS is not None:
+            return _STATUS
         if os.environ.get(DISABLE_VARIABLE, "") not in ("", "0"):
             _STATUS = (False, f"compiled kernels turned off ({DISABLE_VARIABLE} is set): numpy")
         else:
@@ -55,7 +65,7 @@ def status():
             except Exception as exc:  # ImportError, or an llvmlite that does not load
                 _STATUS = (False, f"compiled kernels need the package numba ({exc.__class__.__name__}: {exc}): "
                                   "numpy, slower")
-    return _STATUS
+        return _STATUS
 
 
 def available() -> bool:
@@ -132,15 +142,18 @@ def block_survivors(sensor, margin, vi, pi, patches, p, n, o, a, u, split=None, 
 def flat_tree(tree):
     """A core/triangle_tree.TriangleTree's arrays as kernels.cone_stops takes them (level by level in one
     array): (node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri, leaf). A node's radius is
-    the tree's or its box's half diagonal, whichever is smaller (both bound its triangles; the tree's grow
-    level by level, a box's do not)."""
+    the tree's or its box's reach from the node's centre, whichever is smaller (both bound its triangles; the
+    tree's grow level by level, a box's do not)."""
     from .triangle_tree import LEAF
     starts = np.arange(0, len(tree.tri), LEAF)
     lo = np.minimum.reduceat(tree.tri.min(axis=1), starts, axis=0)
     hi = np.maximum.reduceat(tree.tri.max(axis=1), starts, axis=0)
     radii = []
-    for radius in tree.radius:
-        radii.append(np.minimum(radius, 0.5 * np.sqrt(np.einsum("ij,ij->i", hi - lo, hi - lo))))
+    for centre, radius in zip(tree.centre, tree.radius):
+        # From the stored centre to the box's farthest corner (not half the diagonal: the centre is rounded),
+        # rounded up.
+        far = np.maximum(hi - centre, centre - lo)
+        radii.append(np.minimum(radius, np.sqrt(np.einsum("ij,ij->i", far, far)) * (1 + 1e-12)))
         if len(lo) > 1:                        # the parents' boxes, as TriangleTree.of pairs the nodes
             odd = len(lo) % 2
             lo = np.minimum(lo[0::2], np.concatenate([lo[1::2], lo[-1:]]) if odd else lo[1::2])

@@ -1,9 +1,10 @@
 """The numba kernels behind core/compiled.py, which loads this file (only where numba is installed) as one
 module whatever package imported core: it imports nothing of the project.
 
-Each kernel mirrors a numpy function of core/ operation for operation (float64, the same order of the
-additions), so that both give the same answers; they run without the GIL (measurability's threads) and are
-cached on disk after their first compilation.
+Each kernel but one mirrors a numpy function of core/ operation for operation (float64, the same order of the
+additions), so that both give the same answers; `cone_stops`, the hierarchical proofs' exact far parts, has
+no numpy twin (numpy sphere-traces a distance bound instead). They run without the GIL (measurability's
+threads) and are cached on disk after their first compilation.
 """
 
 from __future__ import annotations
@@ -344,8 +345,10 @@ def cone_stops(apex, target, radius, near, node_centre, node_radius, level_start
                 stack_level[top] = lv - 1
                 stack_node[top] = a
                 top += 1
-        # A hair less than the nearest triangle's distance, for its rounding.
-        out[q] = max(0.0, best - 1e-12 * (length + radius[q]))
+        # A hair less than the nearest triangle's distance, for its rounding: relative to the lengths, and to
+        # the coordinates' magnitude (the differences of large coordinates round at their scale).
+        scale = max(abs(e0), abs(e1), abs(e2), abs(target[q, 0]), abs(target[q, 1]), abs(target[q, 2]))
+        out[q] = max(0.0, best - 1e-12 * (length + radius[q]) - 1e-14 * scale)
 
 
 @njit(inline="always", error_model="numpy")

@@ -19,10 +19,13 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
    range, field of view, incidence (and, for triangulation, from the camera),
    density. `pair_constraints` is the one implementation of the contract's
    cheap tests.
-1c. With method="hierarchical" (and the mesh): each (emitter, patch) block gets
-   an empty-shaft proof of the far part of its segments, and each pair's near
-   part is checked against its sample's local clearance
-   (core/visibility_proofs.py); a segment proven free costs no ray.
+1c. With method="hierarchical" (and the mesh): each (emitter, patch) block with
+   at least `proof_min_segments` segments that would need rays gets an
+   empty-shaft proof of the far part of its segments (with the compiled kernels
+   exact: the nearest triangle that may meet the cone; else sphere tracing on a
+   distance bound), and each pair's near part is checked against its sample's
+   local clearance (core/visibility_proofs.py); a segment proven free costs no
+   ray.
 3. Visibility rays for the survivors only (laser first, one ray per distinct
    (position, sample) of a chunk: the rolls of a position share it; the
    triangulation camera only for pairs the laser sees).
@@ -30,8 +33,12 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
 No dense views x samples float array is ever built. The work splits into cells of views
 (`view_cells`), each a pure function of (mesh, samples, its views, sensor) (`compute_cell`), whose results
 `combine` side by side into the whole matrix: what a distributed engine would hand out. On this machine
-`compute_parallel` hands them to a thread on every core (numpy and Embree release the GIL; Blender's BVH
-tree, one Python call a ray, stays on one).
+`compute_parallel` hands them to a thread on every core (numpy, Embree and the kernels release the GIL;
+Blender's BVH tree, one Python call a ray, holds it, so its rays take turns while the rest runs alongside).
+
+The per-pair and per-block loops (culling, the pair tests, the probes' proofs, the exact shafts, Embree's
+rays) run in core/kernels.py where numba is installed (core/compiled.py), from KERNEL_MIN_PAIRS pairs on:
+the same answers as the numpy code beside them, without the GIL.
 """
 
 from __future__ import annotations
@@ -262,11 +269,30 @@ HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
 # so the cells' work runs on all cores: floor of rooms 20,000 x 3,000 on Embree, 2 cores, 7.3 s wall for 13.0 CPU s;
 # benchmarks/README.md).
 PARALLEL_MIN_PAIRS = 2_000_000
-# The compiled pair tests (core/compiled.py) from this many pairs on: below it numpy's take about a tenth of a
+# The compiled kernels (core/compiled.py) from this many pairs on: below it numpy's loops take about a tenth of a
 # second, less than loading numba and its cached kernels.
 KERNEL_MIN_PAIRS = 1_000_000
 CELLS_PER_WORKER = 4
 MAX_WORKERS = 8
+
+
+@dataclass(frozen=True)
+class ProofGeometry:
+    """What the hierarchical proofs know of the mesh and the samples, made once for all views: the far parts'
+    `field` (kernels: compiled.flat_tree of the triangle tree; else the distance bound) and the samples'
+    local clearance."""
+
+    field: object
+    clearance: visibility_proofs.LocalClearance
+
+    @classmethod
+    def of(cls, samples: SurfaceSamples, mesh, sensor: Sensor, patches: Patches, kernels: bool) -> "ProofGeometry":
+        tree = TriangleTree.of(mesh.vertices, mesh.faces)
+        rho = float(np.median(patches.radius))
+        field = compiled.flat_tree(tree) if kernels else DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
+        clearance = visibility_proofs.LocalClearance.of(tree, samples.points, samples.normals, samples.faces,
+                                                        sensor.max_incidence, PROOF_REACH * rho)
+        return cls(field, clearance)
 
 
 def _proven_stops(field, patches, emitter, patch):
@@ -298,27 +324,27 @@ def _near_free(clearance, points, rows, emitter, stop):
     return out
 
 
-def _rays_free(caster, eps, stats, emitter, points, proven):
+def _rays_free(caster, eps, stats, emitter, points, proven, kernels):
     """(k,) bool: segments from `emitter` (k, 3) to `points` (k, 3) free; rays only where not `proven`."""
     if proven is None:
         stats["rays_cast"] += len(points)
-        return segments_free(caster, emitter, points, eps)
+        return segments_free(caster, emitter, points, eps, kernels)
     free = proven.copy()
     todo = ~proven
-    free[todo] = segments_free(caster, emitter[todo], points[todo], eps)
+    free[todo] = segments_free(caster, emitter[todo], points[todo], eps, kernels)
     stats["rays_cast"] += int(todo.sum())
     stats["segments_proven"] += int(proven.sum())
     return free
 
 
-def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven):
+def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, kernels):
     """(k,) bool: the laser's segments of pairs (view, row) free; views at one position (the rolls of a
     normal-offset position) share their segments, so each distinct (position, sample) costs one ray."""
     todo = np.ones(len(view), dtype=bool) if proven is None else ~proven
     free = np.ones(len(view), dtype=bool)
     key, pick, back = np.unique(position_id[view[todo]] * s + row[todo], return_index=True, return_inverse=True)
     idx = np.flatnonzero(todo)[pick]
-    free[todo] = segments_free(caster, o[view[idx]], p[row[idx]], eps)[back.reshape(-1)]
+    free[todo] = segments_free(caster, o[view[idx]], p[row[idx]], eps, kernels)[back.reshape(-1)]
     stats["rays_cast"] += len(key)
     if proven is not None:
         stats["segments_proven"] += int(proven.sum())
@@ -329,12 +355,12 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     """The method that is faster for the caster of this name and this size, as measured
     (benchmarks/hierarchical.py); "culling" without the mesh.
 
-    The hierarchical proofs cost about a second of fixed work (the distance bound, each sample's clearance)
-    and a few microseconds a block, and save about half the rays. Only Blender's BVH tree, one Python call
-    a ray (about 2.5 us), makes that pay, and only at scale: the bunny at 2,000^2 (4 M pairs) 4.1 s against
-    culling's 3.6 s, at 5,000^2 17.3 s against 20.4 s, at 10,000^2 51.9 s against 70.2 s. On Embree
-    (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per
-    (position, patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
+    The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 10 us a
+    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.45 a measurable pair against
+    culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3.5 us), makes that pay, and only
+    at scale: bunny 2,000^2 2.83 s on 2 threads against culling's 2.46 s on one, at 10,000^2 30.9 s against
+    54.0 s. On Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above
+    HIERARCHICAL_MAX_PAIRS its per (position, patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
     if with_mesh and caster_name == "bvh" and HIERARCHICAL_MIN_PAIRS <= pairs <= HIERARCHICAL_MAX_PAIRS:
@@ -354,15 +380,16 @@ def probes_worthwhile(mesh, patches: Patches) -> bool:
     return occlusion.could_hide(mesh, float(np.median(patches.radius))) >= PROBE_AREA_SHARE
 
 
-def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = "culling") -> int:
+def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = "culling",
+                holds_gil: bool = False) -> int:
     """Threads for a matrix of this size: all cores (up to MAX_WORKERS) from PARALLEL_MIN_PAIRS pairs on, when
-    the caster may be shared between threads (its `thread_safe`) and the method is culling; else one. (The
-    hierarchical proofs' fixed work, the distance bound and every sample's clearance, would be repeated by
-    every cell: bunny 2,000^2 on Embree 6.2 s on 2 threads against 3.2 s on one.)"""
-    if not thread_safe or method != "culling" or samples * candidates < PARALLEL_MIN_PAIRS:
+    the caster may be shared between threads (its `thread_safe`); else one. A caster whose rays hold the GIL
+    (its `holds_gil`: Blender's BVH tree) gets threads only for the hierarchical proofs, whose shafts run
+    alongside its rays: with culling, nearly all rays, threads only take turns (bunny 10,000^2 on 2 threads
+    57.5 s against 54.0 s on one; hierarchical 30.9 s against 44.7 s)."""
+    if not thread_safe or samples * candidates < PARALLEL_MIN_PAIRS or (holds_gil and method != "hierarchical"):
         return 1
     return max(1, min(MAX_WORKERS, cores()))
-
 
 
 def _tested_pairs(sensor, margin, stats, p, n, o, a, u, patches, vi, pi, sizes, first, last, split, prover,
@@ -394,7 +421,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
             mesh=None, method: str = "culling", workers: int | None = None,
             patches: Patches | None = None, kernels: bool | None = None,
-            proof_min_segments: int = PROOF_MIN_SEGMENTS) -> SparseBoolMatrix:
+            proof_min_segments: int = PROOF_MIN_SEGMENTS,
+            proof_geometry: "ProofGeometry | None" = None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
     Parameters
@@ -420,6 +448,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         installed, from KERNEL_MIN_PAIRS pairs on
     proof_min_segments : the hierarchical method tries a block's shaft for at least this many segments that
         would need rays (1: every block's, the fewest rays)
+    proof_geometry : the hierarchical method's `ProofGeometry.of(samples, mesh, sensor, patches, kernels)`,
+        when the caller has it (compute_parallel's cells share one)
     """
     t0 = time.perf_counter()
     p, n = samples.points, samples.normals
@@ -436,12 +466,13 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     if kernels is None:
         kernels = s * v >= KERNEL_MIN_PAIRS and compiled.available()
     if workers is None:
-        workers = workers_for(getattr(caster, "thread_safe", False), s, v, method)
+        workers = workers_for(getattr(caster, "thread_safe", False), s, v, method, getattr(caster, "holds_gil", False))
     if workers > 1 and v > 1:
         return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,
                                 chunk_pairs=chunk_pairs, check_pairs=check_pairs, mesh=mesh, method=method,
-                                patches=patches, kernels=kernels, proof_min_segments=proof_min_segments)
+                                patches=patches, kernels=kernels, proof_min_segments=proof_min_segments,
+                                proof_geometry=proof_geometry)
     proofs = method == "hierarchical"
     positions, position_id = np.unique(o, axis=0, return_inverse=True)
     position_id = position_id.reshape(-1).astype(np.int64)
@@ -463,15 +494,14 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     two_emitters = sensor.type == "triangulation"
     if proofs:
         t = time.perf_counter()
-        tree = TriangleTree.of(mesh.vertices, mesh.faces)
-        rho = float(np.median(patches.radius))
-        field = compiled.flat_tree(tree) if kernels else DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
-        reach = PROOF_REACH * rho
-        clearance = visibility_proofs.LocalClearance.of(tree, p, n, samples.faces, sensor.max_incidence, reach)
+        if proof_geometry is None:
+            proof_geometry = ProofGeometry.of(samples, mesh, sensor, patches, kernels)
+        field, clearance = proof_geometry.field, proof_geometry.clearance
         # Per (position, patch): the laser's far part, -1 not tried yet, else the stop distance (0 = unproven).
         laser_stop = np.full((len(positions), P), -1.0, dtype=np.float32)
         sample_patch = np.empty(s, dtype=np.int64)
         sample_patch[patches.order] = np.repeat(np.arange(P), patches.size)
+        # blocks_tried: the shafts tried, the laser's per (position, patch) and the camera's per (view, patch).
         stats.update(segments_proven=0, blocks_tried=0, seconds_proofs=time.perf_counter() - t)
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
@@ -526,7 +556,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                 fresh = laser_stop[pos, pi[block_of]] < 0
                 if fresh.any():
                     # Blocks with fewer than proof_min_segments segments (a position's rolls share theirs) are
-                    # left to their rays: below that a shaft costs more than the rays it could save.
+                    # left to their rays: below that a shaft costs more than the rays it could save. Judged on
+                    # the block's first chunk and kept (its pairs rarely span two).
                     segment = np.unique(pos[fresh] * s + row[fresh])
                     seg_pos, seg_row = np.divmod(segment, s)
                     key, count = np.unique(seg_pos * P + sample_patch[seg_row], return_counts=True)
@@ -542,9 +573,9 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
             if shared_positions:
-                free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven)
+                free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, kernels)
             else:
-                free = _rays_free(caster, eps, stats, ov, pv, proven)
+                free = _rays_free(caster, eps, stats, ov, pv, proven, kernels)
             if two_emitters:
                 view, row, pv = view[free], row[free], pv[free]
                 cam = camera_positions(sensor, ov[free], av[free], uv[free])
@@ -561,7 +592,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     proven = _near_free(clearance, pv, row, cam, block_camera[blocks])
                     t += time.perf_counter() - t_proofs        # not the visibility rays'
                     stats["seconds_proofs"] += time.perf_counter() - t_proofs
-                free = _rays_free(caster, eps, stats, cam, pv, proven)
+                free = _rays_free(caster, eps, stats, cam, pv, proven, kernels)
             rows_out.append(row[free].astype(np.int32))
             cols_out.append(view[free].astype(np.int32))
             stats["seconds_visibility"] += time.perf_counter() - t
@@ -641,11 +672,19 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
     t0 = time.perf_counter()
     v = len(candidates)
     cells = view_cells(candidates, -(-v // (CELLS_PER_WORKER * workers)))
-    # What every cell would build alike, built once: the patches (if the caller has none), and the mesh's
-    # planes and regions (cached on the mesh) before the threads would race to make them.
+    # What every cell would build alike, built once: the patches (if the caller has none), the hierarchical
+    # proofs' geometry, and the mesh's planes and regions (cached on the mesh) before the threads would race to
+    # make them.
     if kwargs.get("patches") is None:
         kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"))
     mesh = kwargs.get("mesh")
+    if kwargs.get("kernels") is None:                  # as compute decides it, for all cells alike
+        kwargs["kernels"] = len(samples.points) * v >= KERNEL_MIN_PAIRS and compiled.available()
+    proof_seconds = 0.0
+    if kwargs.get("method") == "hierarchical" and kwargs.get("proof_geometry") is None:
+        t = time.perf_counter()
+        kwargs["proof_geometry"] = ProofGeometry.of(samples, mesh, sensor, kwargs["patches"], kwargs["kernels"])
+        proof_seconds = time.perf_counter() - t
     if mesh is not None and probes_worthwhile(mesh, kwargs["patches"]):
         mesh.occluders
     lock = threading.Lock()
@@ -701,6 +740,8 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
         raise failure[0]
     matrix = combine(future.result() for future in futures)
     matrix.stats.update(seconds=time.perf_counter() - t0, workers=workers, view_cells=len(cells))
+    if "seconds_proofs" in matrix.stats:
+        matrix.stats["seconds_proofs"] += proof_seconds      # the geometry the cells shared
     return matrix
 
 

@@ -35,7 +35,7 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
-def segments_free(caster, sensor_positions, points, eps: float):
+def segments_free(caster, sensor_positions, points, eps: float, kernels: bool = False):
     """Contract visibility: the segment from a sensor at q to p is free.
 
     Free when the first hit of the ray from q towards p lies at distance
@@ -46,12 +46,14 @@ def segments_free(caster, sensor_positions, points, eps: float):
     sensor_positions : (n, 3) float
     points : (n, 3) float
     eps : float
+    kernels : a caster with ``segments_blocked`` (Embree) makes the rays in its own frame with the compiled
+        kernels (core/compiled.py; the same rays)
 
     Returns
     -------
     free : (n,) bool
     """
-    if hasattr(caster, "segments_blocked"):
+    if kernels and hasattr(caster, "segments_blocked"):
         return ~caster.segments_blocked(sensor_positions, points, eps)
     w = points - sensor_positions
     length = row_norms(w)
@@ -234,11 +236,11 @@ class EmbreeRayCaster:
 
     def segments_blocked(self, starts, ends, eps):
         """Whether each segment from `starts` to `ends` (n, 3) is blocked in the sense of `segments_free`:
-        ``(n,) bool``. With the compiled kernels the rays are made in this caster's float32 frame in one pass
-        (the same rays as `blocked` is given by segments_free)."""
+        ``(n,) bool``; its rays made in this caster's float32 frame in one pass by the compiled kernels (the same
+        rays as `blocked` is given by segments_free), or by segments_free where numba is missing."""
         from . import compiled
         if not compiled.available():
-            return ~segments_free(_Rays(self), starts, ends, eps)
+            return ~segments_free(self, starts, ends, eps)
         scaled_segments = compiled.kernels().scaled_segments
         n = len(starts)
         o32, d32 = np.empty((n, 3), dtype=np.float32), np.empty((n, 3), dtype=np.float32)
@@ -250,13 +252,6 @@ class EmbreeRayCaster:
         if count:
             out[todo[:count]] = self._traced(o32[:count], d32[:count], lim32[:count], self._occluded)
         return out
-
-
-class _Rays:
-    """A caster's rays without its segment shortcut (for segments_free's own numpy path)."""
-
-    def __init__(self, caster):
-        self.blocked = caster.blocked
 
 
 def make_caster(backend: str, vertices, faces, bvh_factory=None):

@@ -52,9 +52,9 @@ def test_bvh_first_hit_distances(ext):
 
 def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matrix(ext, empty_scene, monkeypatch):
     """`compute(method="auto")`, as the planner calls it: on Blender's BVH tree from HIERARCHICAL_MIN_PAIRS
-    on (lowered here to this small case) the hierarchical proofs, with culling's matrix and fewer rays, on
-    one thread (every ray holds the GIL); on Embree culling, on every core from PARALLEL_MIN_PAIRS (lowered
-    too)."""
+    on (lowered here to this small case) the hierarchical proofs, with culling's matrix and fewer rays; on
+    Embree culling; on every core from PARALLEL_MIN_PAIRS (lowered too), but for culling on the BVH tree,
+    whose rays take turns holding the GIL (the hierarchical shafts run alongside them)."""
     target = module(ext, "addon.target")
     bvh = module(ext, "addon.raycast_bvh")
     core = lambda name: module(ext, f"core.{name}")   # noqa: E731
@@ -70,12 +70,12 @@ def test_the_bvh_tree_at_scale_takes_the_hierarchical_proofs_with_the_same_matri
     auto = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="auto")
     culling = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="culling")
     assert auto.stats["method"] == "hierarchical" and culling.stats["method"] == "culling"
-    assert "workers" not in auto.stats and measurability.workers_for(caster.thread_safe, 10**6, 10**6) == 1
+    cores = min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0)))
+    assert auto.stats.get("workers", 1) == cores and culling.stats.get("workers", 1) == 1
     np.testing.assert_array_equal(auto.indptr, culling.indptr)
     np.testing.assert_array_equal(auto.indices, culling.indices)
     assert auto.stats["segments_proven"] > 0 and auto.stats["rays_cast"] < culling.stats["rays_cast"]
     embree = core("raycast").EmbreeRayCaster(mesh.vertices, mesh.faces)
     on_embree = measurability.compute(samples, cands, sensor, embree, mesh.epsilon, mesh=mesh, method="auto")
     assert on_embree.stats["method"] == "culling"
-    cores = min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0)))
     assert on_embree.stats.get("workers", 1) == cores

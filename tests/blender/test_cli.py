@@ -104,9 +104,9 @@ def test_same_seed_same_plan(tmp_path, suzanne):
     assert json.loads((tmp_path / "other.json").read_text())["views"] != doc["views"]
 
 
-def test_compiled_pair_tests_give_the_same_plan_and_say_so(tmp_path):
-    """From a million pairs on, the pair tests run compiled where numba is installed (this tier has it, the 4.2
-    tier not); with SCAN_PLANNER_NO_NUMBA they run in numpy. The plan is the same, and the report's matrix line
+def test_compiled_kernels_give_the_same_plan_and_say_so(tmp_path):
+    """From a million pairs on, the measurability's loops run compiled where numba is installed (this tier has it, the 4.2
+    tier not); with SCAN_PLANNER_NO_NUMBA in numpy. The plan is the same, and the report's matrix line
     and the plan's diagnostics say which ran."""
     import importlib.util
     docs, lines = [], []
@@ -120,7 +120,7 @@ def test_compiled_pair_tests_give_the_same_plan_and_say_so(tmp_path):
     assert compiled["candidates"]["count"] * compiled["coverage"]["points"] >= 1_000_000
     expected = "numba" if importlib.util.find_spec("numba") else "numpy"
     assert [d["diagnostics"]["measurability"]["kernels"] for d in docs] == [expected, "numpy"]
-    assert lines[0].endswith(", compiled pair tests)") == (expected == "numba") and "compiled" not in lines[1]
+    assert lines[0].endswith(", compiled kernels)") == (expected == "numba") and "compiled" not in lines[1]
     for key in ("views", "registration", "coverage"):
         assert compiled[key] == plain[key], key
     for key in ("pairs_measurable", "rays_cast", "pairs_after_tests"):

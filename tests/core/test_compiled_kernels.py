@@ -69,12 +69,8 @@ def test_embree_segments_from_the_kernel_are_segments_free_through_blocked():
     q = rng.uniform(-0.2, 0.2, size=(3000, 3)) + [0, 0, 0.1]
     ends = samples.points.copy()
     ends[:20] = q[:20] + 0.5 * mesh.epsilon                  # shorter than eps
-    got = segments_free(caster, q, ends, mesh.epsilon)       # through caster.segments_blocked
-
-    class RaysOnly:                                          # segments_free's numpy path on the same caster
-        blocked = caster.blocked
-
-    expected = segments_free(RaysOnly(), q, ends, mesh.epsilon)
+    got = segments_free(caster, q, ends, mesh.epsilon, kernels=True)      # through caster.segments_blocked
+    expected = segments_free(caster, q, ends, mesh.epsilon)              # numpy's rays, through blocked
     assert got[:20].all() and 0.1 < expected.mean() < 0.9
     np.testing.assert_array_equal(got, expected)
 

@@ -291,29 +291,37 @@ def test_view_cells_are_independent_and_combine_to_the_whole_matrix(method):
 
 @pytest.mark.parametrize("sensor_name, method", [("desktop-triangulation", "normal-offset"),
                                                  ("phase-shift-tls", "tripod-grid")])
-def test_threads_give_the_independent_evaluation(sensor_name, method):
-    """View cells on three threads (with the mesh's probes, in small chunks): the reference's matrix, and
-    the stats say how the work was cut."""
+@pytest.mark.parametrize("matrix_method", ["culling", "hierarchical"])
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_threads_give_the_independent_evaluation(sensor_name, method, matrix_method, kernels, monkeypatch):
+    """View cells on three threads (with the mesh's probes, in small chunks; the hierarchical proofs' geometry
+    made once for all cells): the reference's matrix, and the stats say how the work was cut."""
     mesh = TargetMesh.from_arrays(*two_blocks()) if method == "normal-offset" else two_rooms_behind_a_wall()
     sensor = preset(sensor_name)
     samples = sample_surface(mesh, 300, seed=3)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
     cands = generate(method, mesh, sensor, 60, seed=3, caster=caster)
+    made = []
+    of = measurability.ProofGeometry.of
+    monkeypatch.setattr(measurability.ProofGeometry, "of", lambda *args: made.append(1) or of(*args))
     m = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, workers=3, block_entries=97,
-                chunk_pairs=301)
+                chunk_pairs=301, method=matrix_method, kernels=kernels)
+    assert len(made) == (matrix_method == "hierarchical")
     expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
                                 sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
     assert expected.sum() > 500
     assert (m.to_dense() != expected).sum() == 0
     assert m.stats["workers"] == 3 and m.stats["view_cells"] >= 6
     assert m.stats["candidates"] == len(cands) and m.stats["pairs_measurable"] == expected.sum()
-    # By itself, culling takes the cores from PARALLEL_MIN_PAIRS on; the hierarchical proofs never (every cell
-    # would repeat their fixed work), nor a caster that cannot be shared.
+    # By itself, the matrix takes the cores from PARALLEL_MIN_PAIRS on, unless the caster cannot be shared;
+    # a caster whose rays hold the GIL only for the hierarchical proofs.
     big = measurability.PARALLEL_MIN_PAIRS
-    assert measurability.workers_for(True, big, 1) == min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0)))
+    cores = min(measurability.MAX_WORKERS, len(os.sched_getaffinity(0)))
+    assert measurability.workers_for(True, big, 1) == measurability.workers_for(True, big, 1, "hierarchical") == cores
     assert measurability.workers_for(True, big - 1, 1) == 1
-    assert measurability.workers_for(True, big, 1, "hierarchical") == 1
     assert measurability.workers_for(False, big, 1) == 1
+    assert measurability.workers_for(True, big, 1, "culling", holds_gil=True) == 1
+    assert measurability.workers_for(True, big, 1, "hierarchical", holds_gil=True) == cores
 
 
 def test_threads_report_progress_in_order_and_stop_at_the_first_error():
