@@ -4,6 +4,13 @@ import numpy as np
 from mathutils.bvhtree import BVHTree
 
 
+# Rays turned into Python lists and cast this many at a time: the lists of a whole call (millions at scale)
+# would each be traversed by every full collection of the garbage collector their own allocation triggers
+# (random rays through the bunny: 400,000 in 1.56 s in one batch, 1.12 s in batches of 1,024; 100,000 in 0.37
+# and 0.30 s).
+RAY_CHUNK = 1024
+
+
 class BVHRayCaster:
     """Ray caster over `mathutils.bvhtree.BVHTree`; one `ray_cast` call per ray.
 
@@ -35,9 +42,14 @@ class BVHRayCaster:
     def first_hit(self, origins, directions, max_distance):
         """Returns ``distance (n,)`` (inf = no hit) and ``face (n,)`` (-1 = none)."""
         cast = self.tree.ray_cast
-        hits = [cast(o, d, m) for o, d, m in zip(*self._rays(origins, directions, max_distance))]
-        face = np.fromiter((-1 if h[2] is None else h[2] for h in hits), dtype=np.int64, count=len(hits))
-        dist = np.fromiter((np.inf if h[2] is None else h[3] for h in hits), dtype=np.float64, count=len(hits))
+        n = len(origins)
+        limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (n,))
+        dist, face = np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
+        for s in range(0, n, RAY_CHUNK):
+            hits = [cast(o, d, m) for o, d, m in zip(*self._rays(origins[s:s + RAY_CHUNK],
+                                                                directions[s:s + RAY_CHUNK], limit[s:s + RAY_CHUNK]))]
+            face[s:s + len(hits)] = [-1 if h[2] is None else h[2] for h in hits]
+            dist[s:s + len(hits)] = [np.inf if h[2] is None else h[3] for h in hits]
         return dist, face
 
     def blocked(self, origins, directions, max_distance):
@@ -45,6 +57,10 @@ class BVHRayCaster:
         limit, without building the distances: 17% less time a ray, timed on 300,000 random rays through the
         bunny)."""
         cast = self.tree.ray_cast
-        o, d, limits = self._rays(origins, directions, max_distance)
-        return np.fromiter(((h := cast(a, b, m))[2] is not None and h[3] < m for a, b, m in zip(o, d, limits)),
-                           dtype=bool, count=len(limits))
+        n = len(origins)
+        limit = np.broadcast_to(np.asarray(max_distance, dtype=np.float64), (n,))
+        out = np.empty(n, dtype=bool)
+        for s in range(0, n, RAY_CHUNK):
+            o, d, limits = self._rays(origins[s:s + RAY_CHUNK], directions[s:s + RAY_CHUNK], limit[s:s + RAY_CHUNK])
+            out[s:s + len(limits)] = [(h := cast(a, b, m))[2] is not None and h[3] < m for a, b, m in zip(o, d, limits)]
+        return out

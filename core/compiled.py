@@ -164,13 +164,12 @@ def flat_tree(tree):
             np.ascontiguousarray(tree.leaf_radius), np.ascontiguousarray(tree.tri), LEAF)
 
 
-def cone_stops(flat, apex, target, radius, near=0.0):
+def cone_stops(flat, apex, target, radius):
     """(q,) how far from each apex (q, 3) every segment to a point of the sphere (target (q, 3), radius (q,))
     is free of the triangles of `flat` (`flat_tree`): kernels.cone_stops."""
     out = np.empty(len(apex))
     kernels().cone_stops(np.ascontiguousarray(apex, dtype=np.float64), np.ascontiguousarray(target, dtype=np.float64),
-                         np.ascontiguousarray(radius, dtype=np.float64),
-                         np.broadcast_to(np.asarray(near, dtype=np.float64), (len(apex),)), *flat, out)
+                         np.ascontiguousarray(radius, dtype=np.float64), *flat, out)
     return out
 
 

@@ -275,12 +275,12 @@ def sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def cone_stops(apex, target, radius, near, node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri,
-               leaf, out):
+def cone_stops(apex, target, radius, node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri, leaf,
+               out):
     """How far from each apex (q, 3) the segments to the points of its sphere (target (q, 3), radius (q,)) are
     free of triangles: the distance from the apex to the nearest triangle that may meet the cone from the apex
-    tangent to the sphere (every segment lies in it), out to |target - apex| + radius; 0 where the apex is in
-    the sphere.
+    tangent to the sphere (every segment lies in it), at most to the sphere's near side |target - apex| -
+    radius; 0 where the apex is in the sphere.
 
     The triangle tree (core/triangle_tree.py) flattened: level l's node spheres are node_centre, node_radius
     [level_start[l]:level_start[l + 1]], level 0 the leaves (leaf j holds tri[leaf * j:][:leaf]), the last
@@ -302,7 +302,9 @@ def cone_stops(apex, target, radius, near, node_centre, node_radius, level_start
         x0, x1, x2 = x0 / length, x1 / length, x2 / length
         sin_d = radius[q] / length
         cos_d = math.sqrt(max(0.0, 1.0 - sin_d * sin_d))
-        best = length + radius[q] - near[q]
+        # Out to the sphere's near side: inside it the samples' clearance takes over (searching on to its far
+        # side proved almost nothing more on the bunny, 0.2% of the rays, for a third more time).
+        best = length - radius[q]
         stack_level[0] = levels - 1
         stack_node[0] = 0
         top = 1

@@ -150,7 +150,8 @@ def test_cone_stops_are_the_nearest_triangle_that_may_meet_the_cone():
     """kernels.cone_stops on the two blocks from random apexes to random spheres on the surface: no segment from
     the apex to a point of the sphere meets a triangle nearer than the stop; and the stop is at least the
     distance to the nearest triangle whose own bounding sphere meets the cone, found here over every triangle
-    (the tree may rule out more: a triangle lies in its node's sphere, its bounding sphere need not)."""
+    (the tree may rule out more: a triangle lies in its node's sphere, its bounding sphere need not), out to
+    the sphere's near side."""
     from core import compiled
     mesh = TargetMesh.from_arrays(*two_blocks())
     tree = TriangleTree.of(mesh.vertices, mesh.faces)
@@ -171,9 +172,9 @@ def test_cone_stops_are_the_nearest_triangle_that_may_meet_the_cone():
         dist = np.linalg.norm(w, axis=1)
         angle = np.arccos(np.clip(w @ axis / (dist * length), -1, 1))
         meets = (dist <= reach) | (angle <= np.arcsin(radius[q] / length) + np.arcsin(np.minimum(reach / dist, 1)))
-        expected = min(length + radius[q], nearest_triangle_distance(apex[q][None], tri[meets])[0]) \
-            if meets.any() else length + radius[q]
-        assert expected * (1 - 1e-9) <= stops[q] <= length + radius[q]
+        expected = min(length - radius[q], nearest_triangle_distance(apex[q][None], tri[meets])[0]) \
+            if meets.any() else length - radius[q]
+        assert expected * (1 - 1e-9) <= stops[q] <= max(length - radius[q], 0.0)
         # Segments to points of the sphere (its centre, its surface, inside): no hit nearer than the stop.
         offsets = rng.normal(size=(200, 3))
         offsets *= radius[q] * rng.uniform(0, 1, (200, 1)) ** (1 / 3) / np.linalg.norm(offsets, axis=1)[:, None]
@@ -182,6 +183,6 @@ def test_cone_stops_are_the_nearest_triangle_that_may_meet_the_cone():
         hit, _ = caster.first_hit(np.repeat(apex[q][None], len(d), axis=0), d / np.linalg.norm(d, axis=1)[:, None],
                                   np.linalg.norm(d, axis=1))
         assert (hit >= stops[q]).all()
-        tight += expected < length - radius[q] and stops[q] < length - radius[q]
+        tight += stops[q] < expected * (1 + 1e-9) < length - radius[q]
     # Many cones meet something before their sphere (another block, the floor), and the stop says so.
     assert 0.1 * len(apex) < tight
