@@ -5,10 +5,19 @@ panels/, so the command line (cli.py, commands.py) loads no UI class. The extens
 package first, then operators/ and panels/.
 """
 
+import bpy
+
 from . import properties
+from ..core import compiled
 
 
 def register():
+    try:
+        # numba's cache of the compiled kernels in the extension's user folder, not in the extension's own.
+        compiled.CACHE_DIR = bpy.utils.extension_path_user(__package__.rpartition(".")[0], path="numba-cache",
+                                                           create=True)
+    except ValueError:
+        pass                    # not installed as an extension (the tests import it as a plain package)
     properties.register()
 
 

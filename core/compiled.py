@@ -30,6 +30,10 @@ _LOCK = threading.RLock()
 # the command line, the extension's package inside Blender): numba's disk cache records the module's name and
 # imports it again when it loads a kernel, and one file must not be cached under two names.
 KERNEL_MODULE = "scan_planner_kernels"
+# Where numba caches the compiled kernels: None beside core/kernels.py (its __pycache__, the tests' and the
+# command line's); the extension sets its user folder when Blender registers it (an installed extension's own
+# folder is cleared at each upgrade and may be read-only).
+CACHE_DIR = None
 
 
 def kernels():
@@ -43,7 +47,14 @@ def kernels():
             spec = importlib.util.spec_from_file_location(KERNEL_MODULE,
                                                           os.path.join(os.path.dirname(__file__), "kernels.py"))
             module = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(module)
+            from numba.core import config             # ImportError where numba is missing
+            # numba picks each kernel's cache folder when it decorates it: ours only, set around the load.
+            saved = config.CACHE_DIR
+            config.CACHE_DIR = CACHE_DIR or saved
+            try:
+                spec.loader.exec_module(module)
+            finally:
+                config.CACHE_DIR = saved
             sys.modules[KERNEL_MODULE] = module        # only once whole: no thread sees it half made
     return module
 

@@ -358,8 +358,8 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 10 us a
     block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.45 a measurable pair against
     culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3.5 us), makes that pay, and only
-    at scale: bunny 2,000^2 2.83 s on 2 threads against culling's 2.46 s on one, at 10,000^2 30.9 s against
-    54.0 s. On Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above
+    at scale: bunny 2,000^2 2.74 s on 2 threads against culling's 2.25 s on one, at 10,000^2 25.9 s against
+    43.8 s. On Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above
     HIERARCHICAL_MAX_PAIRS its per (position, patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
@@ -386,7 +386,7 @@ def workers_for(thread_safe: bool, samples: int, candidates: int, method: str = 
     the caster may be shared between threads (its `thread_safe`); else one. A caster whose rays hold the GIL
     (its `holds_gil`: Blender's BVH tree) gets threads only for the hierarchical proofs, whose shafts run
     alongside its rays: with culling, nearly all rays, threads only take turns (bunny 10,000^2 on 2 threads
-    57.5 s against 54.0 s on one; hierarchical 30.9 s against 44.7 s)."""
+    57.5 s against 54.0 s on one; hierarchical 30.9 s against 44.7 s, before the rays went 1,024 at a time)."""
     if not thread_safe or samples * candidates < PARALLEL_MIN_PAIRS or (holds_gil and method != "hierarchical"):
         return 1
     return max(1, min(MAX_WORKERS, cores()))

@@ -158,6 +158,8 @@ DRIVER = textwrap.dedent("""
     facts["imported"] = [len(s.views), bpy.data.collections["Scan Plan"].objects[0].name]
     facts["wheels_site"] = bpy.utils.user_resource("EXTENSIONS", path=".local")
     facts["found"] = {m: sys.modules[m].__file__ for m in ACCELERATOR_MODULES if m in sys.modules}
+    facts["kernel_cache"] = sys.modules[pkg + ".core.compiled"].CACHE_DIR
+    facts["extensions"] = bpy.utils.user_resource("EXTENSIONS")
     print("FACTS", json.dumps(facts))
 """).replace("ACCELERATOR_MODULES", repr(ACCELERATOR_MODULES))
 
@@ -231,7 +233,11 @@ def test_the_linux_zip_plans_with_embree_and_exact_in_a_bpy_only_python(built, b
     assert facts["preferences"][:2] == [
         [f"Embree (embreex): embreex {pins['embreex']} from this extension's wheels", "CHECKMARK"],
         [f"HiGHS (highspy): highspy {pins['highspy']} from this extension's wheels", "CHECKMARK"]]
-    # numba is not bundled (its llvmlite alone is about 40 MB a platform): the planner says so and uses numpy.
+    # numba is not bundled (its llvmlite alone is about 40 MB a platform): the planner says so and uses numpy;
+    # were it installed, its cache would go to the extension's user folder, not into the extension.
+    assert facts["kernel_cache"] == os.path.join(facts["extensions"], ".user", "user_default", "scan_planner",
+                                                 "numba-cache")
+    assert os.path.isdir(facts["kernel_cache"])
     (kernels, kernels_icon), = facts["preferences"][2:]
     assert kernels.startswith("compiled kernels need the package numba (ModuleNotFoundError") and kernels_icon == "INFO"
     for module in ACCELERATOR_MODULES:

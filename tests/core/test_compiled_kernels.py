@@ -169,3 +169,24 @@ def test_the_culling_kernel_keeps_the_blocks_cull_patches_keeps(name, method):
         assert 0.01 * keep.size < len(expected[0]) < keep.size
         np.testing.assert_array_equal(view, expected[0])
         np.testing.assert_array_equal(patch, expected[1])
+
+
+@needs_numba
+def test_the_kernels_cache_goes_where_the_extension_says(tmp_path):
+    """With compiled.CACHE_DIR set (the extension sets its user folder), numba caches the kernels there and
+    writes nothing beside core/kernels.py; other numba users keep their own cache setting."""
+    code = ("import sys; sys.path.insert(0, '.'); import numpy as np;"
+            "from core import compiled; compiled.CACHE_DIR = sys.argv[1];"
+            "from numba.core import config; before = config.CACHE_DIR;"
+            "k = compiled.kernels(); out = np.empty(1);"
+            "k.cone_stops(np.zeros((1, 3)), np.ones((1, 3)), np.full(1, 0.1), *compiled.flat_tree("
+            "__import__('core.triangle_tree', fromlist=['x']).TriangleTree.of(np.eye(3), np.array([[0, 1, 2]]))), out);"
+            "assert config.CACHE_DIR == before; print(out[0])")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    pycache = os.path.join(root, "core", "__pycache__")
+    before = {f for f in os.listdir(pycache) if "cone_stops" in f} if os.path.isdir(pycache) else set()
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=root, check=True, capture_output=True)
+    cached = [f for _, _, files in os.walk(tmp_path) for f in files]
+    assert any(f.startswith("kernels.cone_stops") and f.endswith(".nbi") for f in cached), cached
+    after = {f for f in os.listdir(pycache) if "cone_stops" in f} if os.path.isdir(pycache) else set()
+    assert after == before
