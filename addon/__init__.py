@@ -13,9 +13,10 @@ from ..core import compiled
 
 def register():
     try:
-        # numba's cache of the compiled kernels in the extension's user folder, not in the extension's own.
+        # numba's cache of the compiled kernels in the extension's user folder, not in the extension's own
+        # ("" when Blender could not make it: numba's own choice then).
         compiled.CACHE_DIR = bpy.utils.extension_path_user(__package__.rpartition(".")[0], path="numba-cache",
-                                                           create=True)
+                                                           create=True) or None
     except ValueError:
         pass                    # not installed as an extension (the tests import it as a plain package)
     properties.register()
@@ -23,3 +24,4 @@ def register():
 
 def unregister():
     properties.unregister()
+    compiled.unload()           # the kernels live under a top-level module name Blender does not clear

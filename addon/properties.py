@@ -323,10 +323,10 @@ class ScanPlannerPreferences(bpy.types.AddonPreferences):
 
 
 def accelerator_lines():
-    """The preferences' line on each optional accelerator, Embree, HiGHS, then numba: (available, text). An available one
-    names the version found and where: this extension's own wheels (a platform zip bundles them; Blender installs
-    them into its extensions' site-packages, `extensions/.local`, when the extension is enabled) or another
-    site-packages folder of Blender's Python."""
+    """The preferences' line on each optional accelerator, Embree, HiGHS, then numba: (available, text). An
+    available one names the version found and where: this extension's own wheels (a platform zip bundles them;
+    Blender installs them into its extensions' site-packages, `extensions/.local`, when the extension is
+    enabled) or another site-packages folder of Blender's Python."""
     from ..core.compiled import status as compiled_status
     from ..core.covering.exact import highs_status
     from ..core.raycast import embree_status

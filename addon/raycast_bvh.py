@@ -22,8 +22,8 @@ class BVHRayCaster:
 
     name = "bvh"
     # Every ray is a Python call holding the GIL: threads' rays take turns (on one tree, read only), while the
-    # hierarchical proofs' compiled shafts run alongside (bunny 10,000^2: 44.7 s on one thread, 30.9 s on 2;
-    # culling, nearly all rays, gains nothing: measurability.workers_for).
+    # hierarchical proofs' compiled shafts run alongside (bunny 10,000^2: 44.7 s on one thread, 30.9 s on 2,
+    # before the rays went RAY_CHUNK at a time; culling, nearly all rays, gains nothing: measurability.workers_for).
     thread_safe = True
     holds_gil = True
 

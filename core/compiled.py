@@ -38,17 +38,19 @@ CACHE_DIR = None
 
 def kernels():
     """core/kernels.py as the module KERNEL_MODULE, loaded once (ImportError where numba is missing)."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "kernels.py")
     module = sys.modules.get(KERNEL_MODULE)
-    if module is not None:
+    if module is not None and module.__file__ == path:
         return module
     with _LOCK:
         module = sys.modules.get(KERNEL_MODULE)
-        if module is None:
-            spec = importlib.util.spec_from_file_location(KERNEL_MODULE,
-                                                          os.path.join(os.path.dirname(__file__), "kernels.py"))
+        if module is None or module.__file__ != path:   # none yet, or another copy's (an older version's)
+            spec = importlib.util.spec_from_file_location(KERNEL_MODULE, path)
             module = importlib.util.module_from_spec(spec)
             from numba.core import config             # ImportError where numba is missing
-            # numba picks each kernel's cache folder when it decorates it: ours only, set around the load.
+            # numba picks each kernel's cache folder when it decorates it: ours only, set around the load (the
+            # setting is numba's, for the whole process: a kernel another thread decorates meanwhile would
+            # take ours too).
             saved = config.CACHE_DIR
             config.CACHE_DIR = CACHE_DIR or saved
             try:
@@ -57,6 +59,15 @@ def kernels():
                 config.CACHE_DIR = saved
             sys.modules[KERNEL_MODULE] = module        # only once whole: no thread sees it half made
     return module
+
+
+def unload():
+    """Forget the loaded kernels and the detection (the extension unregistered: an upgrade in the same session
+    loads its own)."""
+    global _STATUS
+    with _LOCK:
+        sys.modules.pop(KERNEL_MODULE, None)
+        _STATUS = None
 
 
 def status():
@@ -152,25 +163,10 @@ def block_survivors(sensor, margin, vi, pi, patches, p, n, o, a, u, split=None, 
 
 def flat_tree(tree):
     """A core/triangle_tree.TriangleTree's arrays as kernels.cone_stops takes them (level by level in one
-    array): (node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri, leaf). A node's radius is
-    the tree's or its box's reach from the node's centre, whichever is smaller (both bound its triangles; the
-    tree's grow level by level, a box's do not)."""
+    array): (node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri, leaf)."""
     from .triangle_tree import LEAF
-    starts = np.arange(0, len(tree.tri), LEAF)
-    lo = np.minimum.reduceat(tree.tri.min(axis=1), starts, axis=0)
-    hi = np.maximum.reduceat(tree.tri.max(axis=1), starts, axis=0)
-    radii = []
-    for centre, radius in zip(tree.centre, tree.radius):
-        # From the stored centre to the box's farthest corner (not half the diagonal: the centre is rounded),
-        # rounded up.
-        far = np.maximum(hi - centre, centre - lo)
-        radii.append(np.minimum(radius, np.sqrt(np.einsum("ij,ij->i", far, far)) * (1 + 1e-12)))
-        if len(lo) > 1:                        # the parents' boxes, as TriangleTree.of pairs the nodes
-            odd = len(lo) % 2
-            lo = np.minimum(lo[0::2], np.concatenate([lo[1::2], lo[-1:]]) if odd else lo[1::2])
-            hi = np.maximum(hi[0::2], np.concatenate([hi[1::2], hi[-1:]]) if odd else hi[1::2])
     sizes = np.array([len(r) for r in tree.radius], dtype=np.int64)
-    return (np.ascontiguousarray(np.concatenate(tree.centre)), np.concatenate(radii),
+    return (np.ascontiguousarray(np.concatenate(tree.centre)), np.concatenate(tree.radius),
             np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), np.ascontiguousarray(tree.leaf_centre),
             np.ascontiguousarray(tree.leaf_radius), np.ascontiguousarray(tree.tri), LEAF)
 

@@ -258,7 +258,7 @@ PROOF_PATCH_SIZE = 8
 PROOF_REACH = 4.0
 PROOF_VOXEL = 0.25
 # A block's shaft is tried only for at least this many segments that would need rays (a compiled shaft costs
-# about 10 us on the bunny, a ray on Blender's BVH tree about 3.5 us with its Python call).
+# about 7-10 us on the bunny, a ray on Blender's BVH tree about 3 us with its Python call).
 PROOF_MIN_SEGMENTS = 3
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
@@ -357,7 +357,7 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
 
     The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 10 us a
     block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.45 a measurable pair against
-    culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3.5 us), makes that pay, and only
+    culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3 us), makes that pay, and only
     at scale: bunny 2,000^2 2.74 s on 2 threads against culling's 2.25 s on one, at 10,000^2 25.9 s against
     43.8 s. On Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above
     HIERARCHICAL_MAX_PAIRS its per (position, patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
@@ -466,7 +466,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     if kernels is None:
         kernels = s * v >= KERNEL_MIN_PAIRS and compiled.available()
     if workers is None:
-        workers = workers_for(getattr(caster, "thread_safe", False), s, v, method, getattr(caster, "holds_gil", False))
+        workers = workers_for(getattr(caster, "thread_safe", False), s, v, method,
+                              getattr(caster, "holds_gil", False))
     if workers > 1 and v > 1:
         return compute_parallel(samples, candidates, sensor, caster, eps, workers, margin=margin,
                                 progress=progress, should_cancel=should_cancel, block_entries=block_entries,
@@ -485,9 +486,9 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps, kernels)
     block = max(1, block_entries // max(P, 1))
     stats = dict(method=method, kernels="numba" if kernels else "numpy", samples=s, candidates=v, patches=P,
-                 pairs_total=s * v, pairs_after_culling=0, pairs_after_tests=0, rays_cast=0, pairs_measurable=0, probes_cast=0, blocks_hidden=0,
-                 pairs_hidden=0, seconds_culling=0.0, seconds_occlusion=0.0, seconds_tests=0.0,
-                 seconds_visibility=0.0)
+                 pairs_total=s * v, pairs_after_culling=0, pairs_after_tests=0, rays_cast=0, pairs_measurable=0,
+                 probes_cast=0, blocks_hidden=0, pairs_hidden=0, seconds_culling=0.0, seconds_occlusion=0.0,
+                 seconds_tests=0.0, seconds_visibility=0.0)
     rows_out, cols_out = [], []
     found = 0
     sorted_samples = (p[patches.order], n[patches.order]) if kernels else None

@@ -75,6 +75,10 @@ class TriangleTree:
             reach = np.linalg.norm(centre - parent[child], axis=1) + radius
             rad = np.zeros(len(parent))
             np.maximum.at(rad, child, reach)
+            # Or the box's reach from the centre, when smaller (the children's spheres add up level by level;
+            # rounded up, as the centre is rounded).
+            far = np.maximum(hi2 - parent, parent - lo2)
+            rad = np.minimum(rad, np.sqrt(np.einsum("ij,ij->i", far, far)) * (1 + 1e-12))
             box_lo, box_hi, centre, radius = lo2, hi2, parent, rad
             centres.append(centre)
             radii.append(radius)

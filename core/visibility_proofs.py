@@ -6,8 +6,8 @@ distance t from e that the block's shaft is proven empty to:
 
 - the far part, every point within t of e: for a patch (bounding sphere c, rho) all far parts lie in the cone
   from e tangent to the sphere, one cone per (emitter, patch) block. With the compiled kernels t is exact:
-  the distance from e to the nearest triangle that may meet the cone (`core/kernels.cone_stops` on the
-  triangle tree); in numpy `core/distance_field.DistanceBound.cone_free` sphere-traces the cone on a lower
+  the distance from e to the nearest triangle that may meet the cone, at most to the sphere's near side
+  (`core/kernels.cone_stops` on the triangle tree); in numpy `core/distance_field.DistanceBound.cone_free` sphere-traces the cone on a lower
   bound of the distance to the mesh and stops where the bound no longer clears it (near the patch's own
   surface, or sooner: fewer segments proven);
 - the near part, within d - t of s: the sample's local clearance (`LocalClearance`) says, for each azimuth
@@ -24,7 +24,7 @@ lies within its reach above the elevation limit (it grows with the triangles wit
 on a fine mesh), paid once for all views; the far part a few dozen lookups per block; the near part O(1) per
 pair. Measured (benchmarks/hierarchical.py, bunny 2,000^2): 0.71 rays a measurable pair with the distance
 bound, 0.17 with the exact cones, against culling's 1.39; a cone costs about 10 us (the kernel), so they pay
-only against Blender's BVH tree, whose rays cost about 3.5 us, and only at scale (measurability.auto_method).
+only against Blender's BVH tree, whose rays cost about 3 us, and only at scale (measurability.auto_method).
 """
 
 from __future__ import annotations

@@ -105,8 +105,8 @@ def test_same_seed_same_plan(tmp_path, suzanne):
 
 
 def test_compiled_kernels_give_the_same_plan_and_say_so(tmp_path):
-    """From a million pairs on, the measurability's loops run compiled where numba is installed (this tier has it, the 4.2
-    tier not); with SCAN_PLANNER_NO_NUMBA in numpy. The plan is the same, and the report's matrix line
+    """From a million pairs on, the measurability's loops run compiled where numba is installed (this tier has it,
+    the 4.2 tier not); with SCAN_PLANNER_NO_NUMBA in numpy. The plan is the same, and the report's matrix line
     and the plan's diagnostics say which ran."""
     import importlib.util
     docs, lines = [], []

@@ -184,9 +184,30 @@ def test_the_kernels_cache_goes_where_the_extension_says(tmp_path):
             "assert config.CACHE_DIR == before; print(out[0])")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     pycache = os.path.join(root, "core", "__pycache__")
-    before = {f for f in os.listdir(pycache) if "cone_stops" in f} if os.path.isdir(pycache) else set()
-    subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=root, check=True, capture_output=True)
+    def beside():
+        return {f: os.stat(os.path.join(pycache, f)).st_mtime_ns for f in os.listdir(pycache)
+                if "cone_stops" in f} if os.path.isdir(pycache) else {}
+
+    before = beside()
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=root, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
     cached = [f for _, _, files in os.walk(tmp_path) for f in files]
     assert any(f.startswith("kernels.cone_stops") and f.endswith(".nbi") for f in cached), cached
-    after = {f for f in os.listdir(pycache) if "cone_stops" in f} if os.path.isdir(pycache) else set()
-    assert after == before
+    assert beside() == before
+
+
+@needs_numba
+def test_an_older_copys_kernels_are_not_used(monkeypatch):
+    """The kernels live under one top-level module name: a module there from another copy of the extension (an
+    older version, loaded before an upgrade in the same session) is replaced by this copy's, and `unload` (the
+    extension unregistered) forgets them and the detection."""
+    import types
+    mine = compiled.kernels()
+    stale = types.ModuleType(compiled.KERNEL_MODULE)
+    stale.__file__ = "/elsewhere/kernels.py"
+    monkeypatch.setitem(sys.modules, compiled.KERNEL_MODULE, stale)
+    fresh = compiled.kernels()
+    assert fresh is not stale and fresh.__file__ == mine.__file__ and hasattr(fresh, "cone_stops")
+    compiled.unload()
+    assert compiled.KERNEL_MODULE not in sys.modules and compiled._STATUS is None
+    assert compiled.available() and sys.modules[compiled.KERNEL_MODULE].__file__ == mine.__file__
