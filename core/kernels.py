@@ -420,3 +420,142 @@ def culled_blocks(kind, cpar, centre, radius, normal, cone, o, a, u, out_view, o
             out_patch[count] = p
             count += 1
     return count
+
+
+@njit(inline="always", error_model="numpy")
+def max_sin_elevation(s0, s1, s2, n0, n1, n2, tri, k, unit, at):
+    """visibility_proofs.max_sin_elevation for one point s, unit normal n and triangle tri[k]; `unit` (3, 3) and
+    `at` (3,) are scratch."""
+    best = -np.inf
+    for v in range(3):
+        w0, w1, w2 = tri[k, v, 0] - s0, tri[k, v, 1] - s1, tri[k, v, 2] - s2
+        length = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        at[v] = length <= 0
+        scale = 1.0 if at[v] else length
+        unit[v, 0], unit[v, 1], unit[v, 2] = w0 / scale, w1 / scale, w2 / scale
+        e = 0.0 if at[v] else unit[v, 0] * n0 + unit[v, 1] * n1 + unit[v, 2] * n2
+        best = max(best, e)
+    for i in range(3):
+        j = (i + 1) % 3
+        a0, a1, a2 = unit[i, 0], unit[i, 1], unit[i, 2]
+        b0, b1, b2 = unit[j, 0], unit[j, 1], unit[j, 2]
+        m0, m1, m2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+        ml = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if not (ml > 1e-12 and not at[i] and not at[j]):
+            continue
+        h0, h1, h2 = m0 / ml, m1 / ml, m2 / ml
+        nm = n0 * h0 + n1 * h1 + n2 * h2
+        g0, g1, g2 = n0 - nm * h0, n1 - nm * h1, n2 - nm * h2
+        ag = (a1 * g2 - a2 * g1) * h0 + (a2 * g0 - a0 * g2) * h1 + (a0 * g1 - a1 * g0) * h2
+        gb = (g1 * b2 - g2 * b1) * h0 + (g2 * b0 - g0 * b2) * h1 + (g0 * b1 - g1 * b0) * h2
+        if ag >= 0 and gb >= 0:
+            c = 1.0 - nm * nm
+            best = max(best, math.sqrt(0.0 if c < 0.0 else (1.0 if c > 1.0 else c)))
+    v00, v01, v02 = tri[k, 0, 0], tri[k, 0, 1], tri[k, 0, 2]
+    e10, e11, e12 = tri[k, 1, 0] - v00, tri[k, 1, 1] - v01, tri[k, 1, 2] - v02
+    e20, e21, e22 = tri[k, 2, 0] - v00, tri[k, 2, 1] - v01, tri[k, 2, 2] - v02
+    p0, p1, p2 = n1 * e22 - n2 * e21, n2 * e20 - n0 * e22, n0 * e21 - n1 * e20
+    det = e10 * p0 + e11 * p1 + e12 * p2
+    inv = 1.0 / det
+    t0, t1, t2 = s0 - v00, s1 - v01, s2 - v02
+    u = (t0 * p0 + t1 * p1 + t2 * p2) * inv
+    q0, q1, q2 = t1 * e12 - t2 * e11, t2 * e10 - t0 * e12, t0 * e11 - t1 * e10
+    v = (n0 * q0 + n1 * q1 + n2 * q2) * inv
+    t = (e20 * q0 + e21 * q1 + e22 * q2) * inv
+    if abs(det) > 1e-300 and u >= 0 and v >= 0 and u + v <= 1 and t > 0:
+        return 1.0
+    return best
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def local_clearance(points, normals, faces, frame, sin_tau, limit, bins, node_centre, node_radius, level_start,
+                    leaf_centre, leaf_radius, tri, leaf, tree_face, reach):
+    """visibility_proofs.LocalClearance.of's reach (s, bins), filled in place (it starts at inf): for each
+    sample, the triangle tree traversed with the same node and leaf tests, and each triangle that rises above
+    the elevation limit within `limit` lowers the reach of the azimuth bins it spans to its distance (a hair
+    less)."""
+    levels = len(level_start) - 1
+    stack_level = np.empty(4 * levels + 8, dtype=np.int64)
+    stack_node = np.empty(4 * levels + 8, dtype=np.int64)
+    unit = np.empty((3, 3))
+    at = np.empty(3, dtype=np.bool_)
+    xs = np.empty(3)
+    ys = np.empty(3)
+    angs = np.empty(3)
+    m = len(tri)
+    width = 2 * math.pi / bins
+    tiny = 1e-12 * max(limit, 1e-300)
+    for q in range(len(points)):
+        s0, s1, s2 = points[q, 0], points[q, 1], points[q, 2]
+        n0, n1, n2 = normals[q, 0], normals[q, 1], normals[q, 2]
+        stack_level[0] = levels - 1
+        stack_node[0] = 0
+        top = 1
+        while top > 0:
+            top -= 1
+            lv = stack_level[top]
+            i = stack_node[top]
+            g = level_start[lv] + i
+            w0, w1, w2 = node_centre[g, 0] - s0, node_centre[g, 1] - s1, node_centre[g, 2] - s2
+            r = node_radius[g]
+            dist = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            height = (w0 * n0 + w1 * n1 + w2 * n2) + r
+            gap = dist - r
+            if not (gap <= limit and height > 0 and (gap <= 0 or height > sin_tau * gap)):
+                continue
+            if lv > 0:
+                size = level_start[lv] - level_start[lv - 1]
+                for c in (2 * i, 2 * i + 1):
+                    if c < size:
+                        stack_level[top] = lv - 1
+                        stack_node[top] = c
+                        top += 1
+                continue
+            for k in range(leaf * i, min(leaf * i + leaf, m)):
+                if tree_face[k] == faces[q]:
+                    continue
+                high = -np.inf
+                for v in range(3):
+                    h = (tri[k, v, 0] - s0) * n0 + (tri[k, v, 1] - s1) * n1 + (tri[k, v, 2] - s2) * n2
+                    high = max(high, h)
+                c0, c1, c2 = leaf_centre[k, 0] - s0, leaf_centre[k, 1] - s1, leaf_centre[k, 2] - s2
+                lgap = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2) - leaf_radius[k]
+                if not (high > 0 and lgap <= limit and high > sin_tau * lgap):
+                    continue
+                d = point_triangle_distance(s0, s1, s2, tri, k)
+                if not (d <= limit and high > sin_tau * d):
+                    continue
+                if not max_sin_elevation(s0, s1, s2, n0, n1, n2, tri, k, unit, at) > sin_tau:
+                    continue
+                # The triangle's azimuths around the sample, and the bins they span.
+                over = False
+                for v in range(3):
+                    w0, w1, w2 = tri[k, v, 0] - s0, tri[k, v, 1] - s1, tri[k, v, 2] - s2
+                    xs[v] = w0 * frame[q, 0, 0] + w1 * frame[q, 0, 1] + w2 * frame[q, 0, 2]
+                    ys[v] = w0 * frame[q, 1, 0] + w1 * frame[q, 1, 1] + w2 * frame[q, 1, 2]
+                    angs[v] = math.atan2(ys[v], xs[v])
+                    over = over or math.hypot(xs[v], ys[v]) <= tiny
+                pos = neg = True
+                for v in range(3):
+                    cr = xs[v] * ys[(v + 1) % 3] - ys[v] * xs[(v + 1) % 3]
+                    pos = pos and cr >= 0
+                    neg = neg and cr <= 0
+                holds = pos or neg or over
+                lo = hi = 0.0
+                for v in range(3):
+                    rel = (angs[v] - angs[0] + math.pi) % (2 * math.pi) - math.pi
+                    if v == 0 or rel < lo:
+                        lo = rel
+                    if v == 0 or rel > hi:
+                        hi = rel
+                first = int(math.floor((angs[0] + lo + math.pi) / width))
+                last = int(math.floor((angs[0] + hi + math.pi) / width))
+                count = bins if holds else min(last - first + 1, bins)
+                if holds:
+                    first = 0
+                # A hair less than the distance: numpy's, summed in another order, may round a few ulp lower.
+                near = d * (1 - 1e-12)
+                for b in range(count):
+                    j = (first + b) % bins
+                    if near < reach[q, j]:
+                        reach[q, j] = near

@@ -263,6 +263,8 @@ PROOF_MIN_SEGMENTS = 3
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
 HIERARCHICAL_MIN_PAIRS = 10_000_000
+# ... and with the compiled kernels from this many on, where the proofs run on every core (PARALLEL_MIN_PAIRS).
+HIERARCHICAL_MIN_PAIRS_COMPILED = 2_000_000
 HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
 # Threads: from this many (sample, candidate) pairs on, the views are evaluated in view cells, this many cells
 # a worker (for balance: views differ in cost), on up to MAX_WORKERS threads (numpy and Embree release the GIL,
@@ -291,7 +293,7 @@ class ProofGeometry:
         rho = float(np.median(patches.radius))
         field = compiled.flat_tree(tree) if kernels else DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
         clearance = visibility_proofs.LocalClearance.of(tree, samples.points, samples.normals, samples.faces,
-                                                        sensor.max_incidence, PROOF_REACH * rho)
+                                                        sensor.max_incidence, PROOF_REACH * rho, kernels)
         return cls(field, clearance)
 
 
@@ -351,19 +353,31 @@ def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, ker
     return free
 
 
-def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool) -> str:
-    """The method that is faster for the caster of this name and this size, as measured
-    (benchmarks/hierarchical.py); "culling" without the mesh.
+def kernels_for(samples: int, candidates: int) -> bool:
+    """Whether `compute` runs the compiled kernels for a matrix of this size: where numba is installed, from
+    KERNEL_MIN_PAIRS pairs on."""
+    return samples * candidates >= KERNEL_MIN_PAIRS and compiled.available()
 
-    The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 10 us a
+
+def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool, kernels: bool | None = None) -> str:
+    """The method that is faster for the caster of this name and this size, as measured
+    (benchmarks/hierarchical.py); "culling" without the mesh. `kernels`: whether the compiled kernels run
+    (None: `kernels_for`'s choice).
+
+    The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 7-10 us a
     block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.45 a measurable pair against
-    culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3 us), makes that pay, and only
-    at scale: bunny 2,000^2 2.74 s on 2 threads against culling's 2.25 s on one, at 10,000^2 25.9 s against
-    43.8 s. On Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above
-    HIERARCHICAL_MAX_PAIRS its per (position, patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
+    culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3 us), makes that pay, and only at
+    scale: with the kernels from HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (bunny 1,000^2
+    0.60 s against culling's 0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.74 s on 2 threads
+    against 2.25 s on one; 10,000^2 25.9 s against 43.8 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On Embree
+    (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per (position,
+    patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
-    if with_mesh and caster_name == "bvh" and HIERARCHICAL_MIN_PAIRS <= pairs <= HIERARCHICAL_MAX_PAIRS:
+    if kernels is None:
+        kernels = kernels_for(samples, candidates)
+    least = HIERARCHICAL_MIN_PAIRS_COMPILED if kernels else HIERARCHICAL_MIN_PAIRS
+    if with_mesh and caster_name == "bvh" and least <= pairs <= HIERARCHICAL_MAX_PAIRS:
         return "hierarchical"
     return "culling"
 
@@ -455,16 +469,16 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     p, n = samples.points, samples.normals
     o, a, u = candidates.position, candidates.direction, candidates.up
     s, v = len(p), len(o)
+    if kernels is None:
+        kernels = kernels_for(s, v)
     if method == "auto":
-        method = auto_method(getattr(caster, "name", ""), s, v, mesh is not None)
+        method = auto_method(getattr(caster, "name", ""), s, v, mesh is not None, kernels)
     if method not in ("culling", "hierarchical"):
         raise ValueError(f"unknown measurability method {method!r} (auto, culling, hierarchical)")
     if method == "hierarchical" and mesh is None:
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
     if patches is None:
         patches = patches_for(samples, method)
-    if kernels is None:
-        kernels = s * v >= KERNEL_MIN_PAIRS and compiled.available()
     if workers is None:
         workers = workers_for(getattr(caster, "thread_safe", False), s, v, method,
                               getattr(caster, "holds_gil", False))
@@ -654,7 +668,8 @@ def compute_cell(samples: SurfaceSamples, candidates: Candidates, cell, sensor: 
     start, stop = cell
     if method == "auto":
         # The whole problem's choice, so that every cell runs the same method.
-        method = auto_method(getattr(caster, "name", ""), len(samples.points), len(candidates), mesh is not None)
+        method = auto_method(getattr(caster, "name", ""), len(samples.points), len(candidates), mesh is not None,
+                             kwargs.get("kernels"))
     part = replace(candidates, position=candidates.position[start:stop], direction=candidates.direction[start:stop],
                    up=candidates.up[start:stop], connecting=0)
     kwargs.setdefault("workers", 1)
@@ -680,7 +695,7 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
         kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"))
     mesh = kwargs.get("mesh")
     if kwargs.get("kernels") is None:                  # as compute decides it, for all cells alike
-        kwargs["kernels"] = len(samples.points) * v >= KERNEL_MIN_PAIRS and compiled.available()
+        kwargs["kernels"] = kernels_for(len(samples.points), v)
     proof_seconds = 0.0
     if kwargs.get("method") == "hierarchical" and kwargs.get("proof_geometry") is None:
         t = time.perf_counter()

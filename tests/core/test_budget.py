@@ -59,12 +59,18 @@ def test_the_matrix_terms_grow_with_the_pairs():
 
 
 def test_the_hierarchical_proofs_count_where_the_bvh_tree_takes_them():
-    """measurability.auto_method takes the proofs on Blender's BVH tree from 10 M pairs on; the estimate counts
-    their memory exactly there."""
+    """measurability.auto_method takes the proofs on Blender's BVH tree from 10 M pairs on, or 2 M with the
+    compiled kernels; the estimate counts their memory exactly where it takes them."""
     bvh = budget.Shape(method="normal-offset", solver="registration-greedy", threshold=0.2, caster="bvh")
     embree = budget.Shape(method="normal-offset", solver="registration-greedy", threshold=0.2, caster="embree")
-    for s, v, proofs in ((2000, 2000, False), (4000, 2000, False), (5000, 2000, True), (10_000, 10_000, True)):
-        assert (measurability.auto_method("bvh", s, v, with_mesh=True) == "hierarchical") == proofs
+    for s, v, numpy_proofs, compiled_proofs in ((1000, 1000, False, False), (2000, 1000, False, True),
+                                                (4000, 2000, False, True), (5000, 2000, True, True)):
+        assert (measurability.auto_method("bvh", s, v, True, kernels=False) == "hierarchical") == numpy_proofs
+        assert (measurability.auto_method("bvh", s, v, True, kernels=True) == "hierarchical") == compiled_proofs
+    for s, v in ((2000, 2000), (4000, 2000), (5000, 2000), (10_000, 10_000)):
+        proofs = measurability.auto_method("bvh", s, v, with_mesh=True) == "hierarchical"
+        assert proofs == (s * v >= (measurability.HIERARCHICAL_MIN_PAIRS_COMPILED
+                                    if measurability.kernels_for(s, v) else measurability.HIERARCHICAL_MIN_PAIRS))
         assert measurability.auto_method("embree", s, v, with_mesh=True) == "culling"
         assert measurability.auto_method("bvh", s, v, with_mesh=False) == "culling"
         extra = budget.stage_bytes(bvh, s, v, 70_000, 0.1 * s * v)["measurability"] - \

@@ -211,3 +211,30 @@ def test_an_older_copys_kernels_are_not_used(monkeypatch):
     compiled.unload()
     assert compiled.KERNEL_MODULE not in sys.modules and compiled._STATUS is None
     assert compiled.available() and sys.modules[compiled.KERNEL_MODULE].__file__ == mine.__file__
+
+
+@needs_numba
+def test_the_local_clearance_kernel_is_numpys_a_hair_less():
+    """visibility_proofs.LocalClearance by the kernel on the two blocks and on a bumpy sphere: the same bins
+    reached by a triangle, each at numpy's distance or a hair (1e-11 relative) less, never more."""
+    from core import visibility_proofs
+    from core.triangle_tree import TriangleTree
+    lat, lon = np.meshgrid(np.linspace(0.05, np.pi - 0.05, 31), np.linspace(0, 2 * np.pi, 41)[:-1], indexing="ij")
+    bump = 0.1 * (1 + 0.08 * np.sin(5 * lat) * np.cos(7 * lon))
+    v = np.column_stack([(bump * np.sin(lat) * np.cos(lon)).ravel(), (bump * np.sin(lat) * np.sin(lon)).ravel(),
+                         (bump * np.cos(lat)).ravel()])
+    f = [(i * 40 + j, (i + 1) * 40 + (j + 1) % 40, i * 40 + (j + 1) % 40) for i in range(30) for j in range(40)] + \
+        [(i * 40 + j, (i + 1) * 40 + j, (i + 1) * 40 + (j + 1) % 40) for i in range(30) for j in range(40)]
+    for mesh in (TargetMesh.from_arrays(*two_blocks()), TargetMesh.from_arrays(v, np.array(f), name="bumps")):
+        samples = sample_surface(mesh, 1500, seed=3)
+        tree = TriangleTree.of(mesh.vertices, mesh.faces)
+        limit = 0.2 * mesh.diagonal
+        args = (tree, samples.points, samples.normals, samples.faces, 60.0, limit)
+        plain = visibility_proofs.LocalClearance.of(*args)
+        kernel = visibility_proofs.LocalClearance.of(*args, kernels=True)
+        reached = np.isfinite(plain.reach)
+        assert 0.05 < reached.mean() < 0.95
+        np.testing.assert_array_equal(np.isfinite(kernel.reach), reached)
+        assert (kernel.reach[reached] <= plain.reach[reached]).all()
+        assert (kernel.reach[reached] >= plain.reach[reached] * (1 - 1e-11)).all()
+        np.testing.assert_array_equal(kernel.frame, plain.frame)
