@@ -18,7 +18,7 @@ Modules, in pipeline order:
 - `distance_field` a lower bound of the distance to the mesh on a voxel grid; cones sphere-traced on it
 - `triangle_tree`  an implicit bounding-sphere tree of the triangles, traversed for many queries at once
 - `compiled`       the optional numba accelerator: detection, loading `kernels`, the wrappers
-- `kernels`        the measurability's loops compiled (culling, pair tests, probes' proofs, exact shafts, rays)
+- `kernels`        the measurability's loops compiled (culling, pair tests, probes' proofs, clearance, shafts, rays)
 - `simulate`       scans simulated on a fine model along the sensor's own pattern; PLY point clouds
 - `verify`         verified coverage of a plan on a fine model, its progression and uncovered regions
 - `icp`            point-to-plane ICP of simulated scans; the motions an overlap leaves free, in words

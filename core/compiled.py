@@ -1,8 +1,8 @@
 """Compiled kernels (numba), an optional accelerator: detected once, numpy where it is missing.
 
 The measurability's per-pair and per-block work (culling the (view, patch) blocks, expanding the survivors into
-(view, sample) pairs and testing each against the contract's constraints, the probes' proofs, Embree's rays in
-its own frame) is a few dozen flops an item that numpy spreads over a dozen temporaries of the chunk's size;
+(view, sample) pairs and testing each against the contract's constraints, the probes' proofs, the samples' local
+clearance, Embree's rays in its own frame) is a few dozen flops an item that numpy spreads over a dozen temporaries of the chunk's size;
 one loop does each in a pass, without the GIL (`core/kernels.py`), with the same answers as the numpy function
 it stands for (the same float64 operations in the same order). The hierarchical proofs' exact shafts
 (`kernels.cone_stops`) have no numpy twin: numpy sphere-traces a distance bound instead, which proves fewer

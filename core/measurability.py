@@ -36,8 +36,8 @@ No dense views x samples float array is ever built. The work splits into cells o
 `compute_parallel` hands them to a thread on every core (numpy, Embree and the kernels release the GIL;
 Blender's BVH tree, one Python call a ray, holds it, so its rays take turns while the rest runs alongside).
 
-The per-pair and per-block loops (culling, the pair tests, the probes' proofs, the exact shafts, Embree's
-rays) run in core/kernels.py where numba is installed (core/compiled.py), from KERNEL_MIN_PAIRS pairs on:
+The per-pair and per-block loops (culling, the pair tests, the probes' proofs, the samples' clearance, the
+exact shafts, Embree's rays) run in core/kernels.py where numba is installed (core/compiled.py), from KERNEL_MIN_PAIRS pairs on:
 the same answers as the numpy code beside them, without the GIL.
 """
 
@@ -368,8 +368,8 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.45 a measurable pair against
     culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3 us), makes that pay, and only at
     scale: with the kernels from HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (bunny 1,000^2
-    0.60 s against culling's 0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.74 s on 2 threads
-    against 2.25 s on one; 10,000^2 25.9 s against 43.8 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On Embree
+    0.60 s against culling's 0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.76 s on 2 threads
+    against 2.15 s on one; 10,000^2 26.6 s against 48.4 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On Embree
     (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per (position,
     patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
