@@ -150,8 +150,8 @@ def block_survivors(sensor, margin, vi, pi, patches, p, n, o, a, u, split=None, 
     if split is None or prover is None or prover.sub is None:
         split = np.zeros(len(vi), dtype=np.bool_)
         pos = np.zeros(len(vi), dtype=np.int64)
-        sub_state = np.zeros((1, 1), dtype=np.int8)
-        of_sample = np.zeros(len(p), dtype=np.int64)
+        sub_state = np.zeros((1, 1), dtype=np.int8)          # never read: no block is split
+        of_sample = np.zeros(1, dtype=np.int64)
     else:
         sub_state, of_sample = prover.sub_state, prover.sub.of_sample
     ps, ns = sorted_samples if sorted_samples is not None else (p[patches.order], n[patches.order])

@@ -293,7 +293,8 @@ class ProofGeometry:
         rho = float(np.median(patches.radius))
         field = compiled.flat_tree(tree) if kernels else DistanceBound.of(mesh.vertices, mesh.faces, PROOF_VOXEL * rho)
         clearance = visibility_proofs.LocalClearance.of(tree, samples.points, samples.normals, samples.faces,
-                                                        sensor.max_incidence, PROOF_REACH * rho, kernels)
+                                                        sensor.max_incidence, PROOF_REACH * rho, kernels,
+                                                        field if kernels else None)
         return cls(field, clearance)
 
 

@@ -113,10 +113,11 @@ class LocalClearance:
 
     @classmethod
     def of(cls, tree: TriangleTree, points, normals, faces, max_incidence: float,
-           limit: float, kernels: bool = False) -> "LocalClearance":
+           limit: float, kernels: bool = False, flat=None) -> "LocalClearance":
         """The clearance of samples (s, 3) with unit normals (s, 3) on mesh faces (s,) within `limit` (metres);
         a sample's own face, in whose plane it lies, never rises. `kernels`: by core/kernels.py's
-        local_clearance, the same traversal and tests sample by sample."""
+        local_clearance, the same traversal and tests sample by sample (`flat`: the tree's compiled.flat_tree,
+        when the caller has it)."""
         s = len(points)
         sin_tau = math.sin(max(math.radians(90.0 - float(max_incidence)) - ELEVATION_MARGIN, 0.0))
         frame = tangent_frames(normals)
@@ -126,7 +127,7 @@ class LocalClearance:
             compiled.kernels().local_clearance(
                 np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
                 np.ascontiguousarray(faces, dtype=np.int64), frame, sin_tau, float(limit), AZIMUTH_BINS,
-                *compiled.flat_tree(tree), tree.face, reach)
+                *(flat if flat is not None else compiled.flat_tree(tree)), tree.face, reach)
             return cls(frame, reach, float(limit))
 
         def node_test(q, c, r):
