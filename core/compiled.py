@@ -171,12 +171,23 @@ def flat_tree(tree):
             np.ascontiguousarray(tree.leaf_radius), np.ascontiguousarray(tree.tri), LEAF)
 
 
-def cone_stops(flat, apex, target, radius):
-    """(q,) how far from each apex (q, 3) every segment to a point of the sphere (target (q, 3), radius (q,))
-    is free of the triangles of `flat` (`flat_tree`): kernels.cone_stops."""
+def triangle_planes(flat):
+    """((m, 3), (m,)) each triangle of `flat` (`flat_tree`, in its order)'s plane: the normal (b - a) x (c - a),
+    not unit, and its offset normal . a."""
+    tri = flat[5]
+    normal = np.ascontiguousarray(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    return normal, np.einsum("ij,ij->i", normal, tri[:, 0])
+
+
+def cone_stops(flat, planes, apex, target, radius, box):
+    """(q,) how far from each apex (q, 3) every segment to a point of its patch (the sphere target (q, 3),
+    radius (q,), within box = (centre (q, 3), axes (q, 3, 3), half extents (q, 3))) is free of the triangles of
+    `flat` (`flat_tree`, with `triangle_planes`) but for its last eps / 2 (box[3]): kernels.cone_stops."""
     out = np.empty(len(apex))
-    kernels().cone_stops(np.ascontiguousarray(apex, dtype=np.float64), np.ascontiguousarray(target, dtype=np.float64),
-                         np.ascontiguousarray(radius, dtype=np.float64), *flat, out)
+    f64 = lambda x: np.ascontiguousarray(x, dtype=np.float64)
+    centre, axes, half, eps = box
+    kernels().cone_stops(f64(apex), f64(target), f64(radius), f64(centre), f64(axes), f64(half), float(eps),
+                         *flat, *planes, out)
     return out
 
 

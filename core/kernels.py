@@ -274,13 +274,73 @@ def sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
     return cos_t >= cos_d * cos_b - sin_d * sin_b - 1e-12
 
 
+@njit(inline="always", error_model="numpy")
+def patch_low(n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half):
+    """A lower bound of n . y - off (n of any length) over patch q's points: those within radius[q] of
+    target[q] and in its box (box_centre[q] + sum of x_i box_axes[q, i], |x_i| <= box_half[q, i]); the larger
+    of the sphere's and the box's bounds."""
+    sphere = n0 * target[q, 0] + n1 * target[q, 1] + n2 * target[q, 2] - off \
+        - math.sqrt(n0 * n0 + n1 * n1 + n2 * n2) * radius[q]
+    box = n0 * box_centre[q, 0] + n1 * box_centre[q, 1] + n2 * box_centre[q, 2] - off
+    for i in range(3):
+        box -= abs(n0 * box_axes[q, i, 0] + n1 * box_axes[q, i, 1] + n2 * box_axes[q, i, 2]) * box_half[q, i]
+    return max(sphere, box)
+
+
+@njit(inline="always", error_model="numpy")
+def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half,
+                      far, eps):
+    """Whether no segment from the apex e to a point of the patch (`patch_low`'s) meets triangle tri[k] (plane
+    n . y = off, n of any length) but within eps / 2 of its end: the patch outside the triangle's shadow from
+    e, as one of four planes shows.
+
+    - The triangle's plane: the patch on e's side of it (a wall or floor the patch lies on, a wall behind the
+      apex), or so little beyond that a segment, at most `far` long, crosses it within eps / 2 of its end
+      (where the contract calls a hit free).
+    - The plane through e and an edge: the triangle on one side of it, the patch strictly on the other (the
+      triangle seen from e off to one side of the patch: a wall of another room in the plane of this one's).
+    """
+    se = n0 * e0 + n1 * e1 + n2 * e2 - off
+    if se == 0.0:
+        return False
+    if se > 0.0:
+        low = patch_low(n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half)
+        if low >= 0.0 or -low * far <= 0.5 * eps * se:
+            return True
+    else:
+        high = -patch_low(-n0, -n1, -n2, -off, q, target, radius, box_centre, box_axes, box_half)
+        if high <= 0.0 or high * far <= -0.5 * eps * se:
+            return True
+    scale = max(far, abs(e0), abs(e1), abs(e2))
+    for i in range(3):
+        j, m = (i + 1) % 3, (i + 2) % 3
+        a0, a1, a2 = tri[k, i, 0], tri[k, i, 1], tri[k, i, 2]
+        d0, d1, d2 = tri[k, j, 0] - a0, tri[k, j, 1] - a1, tri[k, j, 2] - a2
+        w0, w1, w2 = e0 - a0, e1 - a1, e2 - a2
+        m0, m1, m2 = d1 * w2 - d2 * w1, d2 * w0 - d0 * w2, d0 * w1 - d1 * w0
+        side = m0 * (tri[k, m, 0] - a0) + m1 * (tri[k, m, 1] - a1) + m2 * (tri[k, m, 2] - a2)
+        if side == 0.0:
+            continue
+        if side > 0.0:
+            m0, m1, m2 = -m0, -m1, -m2
+        # Strictly on the far side, by more than the rounding of these products at the scene's scale.
+        tol = 1e-10 * math.sqrt(m0 * m0 + m1 * m1 + m2 * m2) * scale
+        if patch_low(m0, m1, m2, m0 * a0 + m1 * a1 + m2 * a2, q, target, radius, box_centre, box_axes,
+                     box_half) > tol:
+            return True
+    return False
+
+
 @njit(nogil=True, cache=True, error_model="numpy")
-def cone_stops(apex, target, radius, node_centre, node_radius, level_start, leaf_centre, leaf_radius, tri, leaf,
-               out):
-    """How far from each apex (q, 3) the segments to the points of its sphere (target (q, 3), radius (q,)) are
-    free of triangles: the distance from the apex to the nearest triangle that may meet the cone from the apex
-    tangent to the sphere (every segment lies in it), at most to the sphere's near side |target - apex| -
-    radius; 0 where the apex is in the sphere.
+def cone_stops(apex, target, radius, box_centre, box_axes, box_half, eps, node_centre, node_radius, level_start,
+               leaf_centre, leaf_radius, tri, leaf, tri_normal, tri_offset, out):
+    """How far from each apex (q, 3) the segments to the points of its patch are free of triangles: the
+    distance from the apex to the nearest triangle that may meet the cone from the apex tangent to the patch's
+    sphere (target (q, 3), radius (q,); every segment lies in it) and whose shadow from the apex may hold a
+    point of the patch (`triangle_kept_off`), at most to the
+    sphere's near side |target - apex| - radius; 0 where the apex is in the sphere. The patch: the points of
+    the sphere in its box (`patch_low`: box_centre (q, 3), box_axes (q, 3, 3) unit rows, box_half (q, 3)); a
+    segment to it may meet a triangle nearer than the stop only within eps / 2 of its end.
 
     The triangle tree (core/triangle_tree.py) flattened: level l's node spheres are node_centre, node_radius
     [level_start[l]:level_start[l + 1]], level 0 the leaves (leaf j holds tri[leaf * j:][:leaf]), the last
@@ -326,7 +386,10 @@ def cone_stops(apex, target, radius, node_centre, node_radius, level_start, leaf
                             not sphere_meets_cone(v0, v1, v2, dk, leaf_radius[k], x0, x1, x2, sin_d, cos_d):
                         continue
                     dt = point_triangle_distance(e0, e1, e2, tri, k)
-                    if dt < best:
+                    # The shadow last: only for the few triangles nearer than the nearest so far.
+                    if dt < best and not triangle_kept_off(
+                            e0, e1, e2, tri, k, tri_normal[k, 0], tri_normal[k, 1], tri_normal[k, 2], tri_offset[k],
+                            q, target, radius, box_centre, box_axes, box_half, length + radius[q], eps):
                         best = dt
                 continue
             size = level_start[lv] - level_start[lv - 1]

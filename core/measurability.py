@@ -278,14 +278,34 @@ CELLS_PER_WORKER = 4
 MAX_WORKERS = 8
 
 
+def patch_boxes(points, patches: Patches):
+    """((P, 3), (P, 3, 3), (P, 3)) each patch's box around its samples (s, 3), in a frame of its normal and two
+    tangents (the world axes where the normals cancel): centre, axes (unit rows) and half extents, widened
+    by a hair for the rounding of the projections."""
+    P = len(patches.radius)
+    length = np.linalg.norm(patches.normal, axis=1)
+    unit = length > 0.5
+    axes = np.repeat(np.eye(3)[None], P, axis=0)
+    normal = patches.normal[unit] / length[unit, None]
+    axes[unit] = np.concatenate([normal[:, None, :], visibility_proofs.tangent_frames(normal)], axis=1)
+    x = np.einsum("kj,kij->ki", points[patches.order], np.repeat(axes, patches.size, axis=0))
+    lo, hi = np.minimum.reduceat(x, patches.start), np.maximum.reduceat(x, patches.start)
+    centre = np.einsum("ki,kij->kj", 0.5 * (lo + hi), axes)
+    scale = np.abs(points).max() if len(points) else 0.0
+    return centre, axes, 0.5 * (hi - lo) * (1 + 1e-9) + 1e-12 * scale
+
+
 @dataclass(frozen=True)
 class ProofGeometry:
     """What the hierarchical proofs know of the mesh and the samples, made once for all views: the far parts'
-    `field` (kernels: compiled.flat_tree of the triangle tree; else the distance bound) and the samples'
+    `field` (kernels: compiled.flat_tree of the triangle tree; else the distance bound), with the kernels the
+    triangles' `planes` (compiled.triangle_planes) and the patches' boxes (`patch_boxes`), and the samples'
     local clearance."""
 
     field: object
     clearance: visibility_proofs.LocalClearance
+    planes: tuple | None = None
+    boxes: tuple | None = None
 
     @classmethod
     def of(cls, samples: SurfaceSamples, mesh, sensor: Sensor, patches: Patches, kernels: bool) -> "ProofGeometry":
@@ -295,16 +315,21 @@ class ProofGeometry:
         clearance = visibility_proofs.LocalClearance.of(tree, samples.points, samples.normals, samples.faces,
                                                         sensor.max_incidence, PROOF_REACH * rho, kernels,
                                                         field if kernels else None)
-        return cls(field, clearance)
+        if not kernels:
+            return cls(field, clearance)
+        return cls(field, clearance, compiled.triangle_planes(field), patch_boxes(samples.points, patches))
 
 
-def _proven_stops(field, patches, emitter, patch):
+def _proven_stops(geometry: ProofGeometry, patches, emitter, patch, eps):
     """(k,) how far from each emitter (k, 3) towards its patch (k,) the shaft is proven empty (0: not at all):
-    by the distance bound's sphere tracing, or with the kernels (`field` a compiled.flat_tree) exactly, to the
-    nearest triangle that may meet the cone."""
-    if isinstance(field, tuple):
-        return compiled.cone_stops(field, emitter, patches.centre[patch], patches.radius[patch])
-    return field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
+    by the distance bound's sphere tracing, or with the kernels exactly, to the nearest triangle that may meet
+    the cone and whose shadow from the emitter may hold a point of the patch's box (but for the segments' last
+    eps / 2)."""
+    if geometry.planes is not None:
+        centre, axes, half = geometry.boxes
+        return compiled.cone_stops(geometry.field, geometry.planes, emitter, patches.centre[patch],
+                                   patches.radius[patch], (centre[patch], axes[patch], half[patch], eps))
+    return geometry.field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
 
 
 def _rounded_down(stop):
@@ -512,7 +537,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         t = time.perf_counter()
         if proof_geometry is None:
             proof_geometry = ProofGeometry.of(samples, mesh, sensor, patches, kernels)
-        field, clearance = proof_geometry.field, proof_geometry.clearance
+        clearance = proof_geometry.clearance
         # Per (position, patch): the laser's far part, -1 not tried yet, else the stop distance (0 = unproven).
         laser_stop = np.full((len(positions), P), -1.0, dtype=np.float32)
         sample_patch = np.empty(s, dtype=np.int64)
@@ -580,7 +605,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     laser_stop[key // P, key % P] = 0.0
                     key = key[count >= proof_min_segments]
                     laser_stop[key // P, key % P] = _rounded_down(
-                        _proven_stops(field, patches, positions[key // P], key % P))
+                        _proven_stops(proof_geometry, patches, positions[key // P], key % P, eps))
                     stats["blocks_tried"] += len(key)
                 proven = _near_free(clearance, pv, row, ov, laser_stop[pos, pi[block_of]].astype(np.float64))
                 t += time.perf_counter() - t_proofs            # the proofs' time is theirs, not the tests'
@@ -602,8 +627,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     fresh, count = np.unique(blocks[np.isnan(block_camera[blocks])], return_counts=True)
                     block_camera[fresh] = 0.0
                     fresh = fresh[count >= proof_min_segments]
-                    block_camera[fresh] = _proven_stops(field, patches, camera_positions(
-                        sensor, o[vi[fresh]], a[vi[fresh]], u[vi[fresh]]), pi[fresh])
+                    block_camera[fresh] = _proven_stops(proof_geometry, patches, camera_positions(
+                        sensor, o[vi[fresh]], a[vi[fresh]], u[vi[fresh]]), pi[fresh], eps)
                     stats["blocks_tried"] += len(fresh)
                     proven = _near_free(clearance, pv, row, cam, block_camera[blocks])
                     t += time.perf_counter() - t_proofs        # not the visibility rays'

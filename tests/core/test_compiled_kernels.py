@@ -178,9 +178,11 @@ def test_the_kernels_cache_goes_where_the_extension_says(tmp_path):
     code = ("import sys; sys.path.insert(0, '.'); import numpy as np;"
             "from core import compiled; compiled.CACHE_DIR = sys.argv[1];"
             "from numba.core import config; before = config.CACHE_DIR;"
-            "k = compiled.kernels(); out = np.empty(1);"
-            "k.cone_stops(np.zeros((1, 3)), np.ones((1, 3)), np.full(1, 0.1), *compiled.flat_tree("
-            "__import__('core.triangle_tree', fromlist=['x']).TriangleTree.of(np.eye(3), np.array([[0, 1, 2]]))), out);"
+            "k = compiled.kernels();"
+            "flat = compiled.flat_tree(__import__('core.triangle_tree', fromlist=['x']).TriangleTree.of("
+            "np.eye(3), np.array([[0, 1, 2]])));"
+            "out = compiled.cone_stops(flat, compiled.triangle_planes(flat), np.zeros((1, 3)), np.ones((1, 3)),"
+            " np.full(1, 0.1), (np.ones((1, 3)), np.eye(3)[None], np.full((1, 3), 0.1), 1e-4));"
             "assert config.CACHE_DIR == before; print(out[0])")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     pycache = os.path.join(root, "core", "__pycache__")

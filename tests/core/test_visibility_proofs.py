@@ -145,44 +145,94 @@ def test_unknown_method_is_refused():
                               method="fast")
 
 
+def _patch_points(rng, centre, radius, box, count):
+    """(count, 3) random points of a patch: within `radius` of `centre` and in `box` (centre, axes, half)."""
+    b_centre, axes, half = box
+    out = [centre[None]]                     # the samples' mean: in both
+    x = b_centre + (rng.uniform(-1, 1, (20 * count, 3)) * half) @ axes
+    x[: count // 4] = b_centre + (np.sign(rng.uniform(-1, 1, (count // 4, 3))) * half) @ axes   # corners
+    out.append(x[np.linalg.norm(x - centre, axis=1) <= radius])
+    return np.vstack(out)[:count]
+
+
+def _check_stops(mesh, apex, centre, radius, boxes, stops, eps, rng):
+    """No segment from an apex to a point of its patch meets a triangle nearer than min(stop, its length -
+    eps / 2) (NumpyRayCaster's first hit); returns the stops' lower bounds: the distance to the nearest
+    triangle whose own bounding sphere meets the cone to the sphere, out to the sphere's near side (the
+    kernel rules out more triangles: those whose shadow misses the patch)."""
+    tri = mesh.vertices[mesh.faces]
+    t_centre = 0.5 * (tri.min(axis=1) + tri.max(axis=1))
+    reach = np.linalg.norm(tri - t_centre[:, None, :], axis=2).max(axis=1)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    lower = np.empty(len(apex))
+    for q in range(len(apex)):
+        axis = centre[q] - apex[q]
+        length = np.linalg.norm(axis)
+        w = t_centre - apex[q]
+        dist = np.linalg.norm(w, axis=1)
+        angle = np.arccos(np.clip(w @ axis / (dist * length), -1, 1))
+        meets = (dist <= reach) | (angle <= np.arcsin(radius[q] / length) + np.arcsin(np.minimum(reach / dist, 1)))
+        lower[q] = min(length - radius[q], nearest_triangle_distance(apex[q][None], tri[meets])[0]) \
+            if meets.any() else length - radius[q]
+        assert stops[q] <= max(length - radius[q], 0.0)
+        d = _patch_points(rng, centre[q], radius[q], tuple(b[q] for b in boxes), 200) - apex[q]
+        span = np.linalg.norm(d, axis=1)
+        hit, _ = caster.first_hit(np.repeat(apex[q][None], len(d), axis=0), d / span[:, None], span)
+        assert (hit >= np.minimum(stops[q], span - 0.5 * eps)).all()
+    return lower
+
+
 @needs_numba
-def test_cone_stops_are_the_nearest_triangle_that_may_meet_the_cone():
-    """kernels.cone_stops on the two blocks from random apexes to random spheres on the surface: no segment from
-    the apex to a point of the sphere meets a triangle nearer than the stop; and the stop is at least the
-    distance to the nearest triangle whose own bounding sphere meets the cone, found here over every triangle
-    (the tree may rule out more: a triangle lies in its node's sphere, its bounding sphere need not), out to
-    the sphere's near side."""
+def test_cone_stops_are_the_nearest_triangle_whose_shadow_may_hold_the_patch():
+    """kernels.cone_stops on the two blocks from random apexes to random patches on the surface (spheres,
+    with boxes of the sample's normal frame, thin as a planar patch's or thick): no segment from the apex to
+    a point of the patch meets a triangle nearer than the stop; and the stop is at least the distance to the
+    nearest triangle whose own bounding sphere meets the cone (the tree may rule out more: a triangle lies in
+    its node's sphere, its bounding sphere need not; so may the shadows)."""
     from core import compiled
+    from core.visibility_proofs import tangent_frames
     mesh = TargetMesh.from_arrays(*two_blocks())
-    tree = TriangleTree.of(mesh.vertices, mesh.faces)
+    flat = compiled.flat_tree(TriangleTree.of(mesh.vertices, mesh.faces))
     rng = np.random.default_rng(7)
     samples = sample_surface(mesh, 400, seed=7)
     apex = samples.points + samples.normals * rng.uniform(0.02, 0.3, (400, 1)) + rng.normal(scale=0.05, size=(400, 3))
     radius = rng.uniform(0.001, 0.02, 400)
-    stops = compiled.cone_stops(compiled.flat_tree(tree), apex, samples.points, radius)
-    tri = mesh.vertices[mesh.faces]
-    centre = 0.5 * (tri.min(axis=1) + tri.max(axis=1))
-    reach = np.linalg.norm(tri - centre[:, None, :], axis=2).max(axis=1)
-    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    tight = 0
-    for q in range(len(apex)):
-        axis = samples.points[q] - apex[q]
-        length = np.linalg.norm(axis)
-        w = centre - apex[q]
-        dist = np.linalg.norm(w, axis=1)
-        angle = np.arccos(np.clip(w @ axis / (dist * length), -1, 1))
-        meets = (dist <= reach) | (angle <= np.arcsin(radius[q] / length) + np.arcsin(np.minimum(reach / dist, 1)))
-        expected = min(length - radius[q], nearest_triangle_distance(apex[q][None], tri[meets])[0]) \
-            if meets.any() else length - radius[q]
-        assert expected * (1 - 1e-9) <= stops[q] <= max(length - radius[q], 0.0)
-        # Segments to points of the sphere (its centre, its surface, inside): no hit nearer than the stop.
-        offsets = rng.normal(size=(200, 3))
-        offsets *= radius[q] * rng.uniform(0, 1, (200, 1)) ** (1 / 3) / np.linalg.norm(offsets, axis=1)[:, None]
-        offsets[:50] *= radius[q] / np.linalg.norm(offsets[:50], axis=1)[:, None]
-        d = samples.points[q] + np.vstack([np.zeros((1, 3)), offsets]) - apex[q]
-        hit, _ = caster.first_hit(np.repeat(apex[q][None], len(d), axis=0), d / np.linalg.norm(d, axis=1)[:, None],
-                                  np.linalg.norm(d, axis=1))
-        assert (hit >= stops[q]).all()
-        tight += stops[q] < expected * (1 + 1e-9) < length - radius[q]
-    # Many cones meet something before their sphere (another block, the floor), and the stop says so.
-    assert 0.1 * len(apex) < tight
+    axes = np.concatenate([samples.normals[:, None, :], tangent_frames(samples.normals)], axis=1)
+    half = radius[:, None] * rng.uniform(0.2, 1.0, (400, 3))
+    half[:300, 0] = 1e-9                                     # most patches planar, in their face's plane
+    boxes = (samples.points, axes, half)
+    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, samples.points, radius,
+                                boxes + (mesh.epsilon,))
+    lower = _check_stops(mesh, apex, samples.points, radius, boxes, stops, mesh.epsilon, rng)
+    length = np.linalg.norm(samples.points - apex, axis=1)
+    assert (lower * (1 - 1e-9) <= stops).all()
+    # Many cones meet something before their sphere (another block, the floor), and the stop says so...
+    assert 0.1 * len(apex) < (stops < length - radius - 1e-9).sum()
+    # ...and the planar patches' own faces, which the cones meet at once, stop none of them.
+    assert (stops[:300] > lower[:300] * (1 + 1e-6)).sum() > 0.3 * 300
+
+
+@needs_numba
+def test_in_a_convex_room_every_shaft_is_empty():
+    """From any point inside a box room to a patch on its walls, floor or ceiling, no triangle's shadow holds
+    the patch: every stop is the sphere's near side, though every cone meets the patch's own wall first, and
+    the wall beside it when the patch lies at a corner."""
+    from core import compiled
+    v, f = box((-2, -3, 0), (2, 3, 2.5), inward=True)
+    mesh = TargetMesh.from_arrays(v, f)
+    samples = sample_surface(mesh, 600, seed=3)
+    patches = measurability.build_patches(samples.points, samples.normals, samples.weights, target_size=8)
+    boxes = measurability.patch_boxes(samples.points, patches)
+    rng = np.random.default_rng(3)
+    P = len(patches.radius)
+    apex = rng.uniform((-1.9, -2.9, 0.1), (1.9, 2.9, 2.4), (P, 3))
+    flat = compiled.flat_tree(TriangleTree.of(mesh.vertices, mesh.faces))
+    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, patches.centre, patches.radius,
+                                boxes + (mesh.epsilon,))
+    near_side = np.linalg.norm(patches.centre - apex, axis=1) - patches.radius
+    inside = near_side > 0
+    assert inside.sum() > 0.9 * P and (patches.size > 1).mean() > 0.8
+    np.testing.assert_allclose(stops[inside], near_side[inside], rtol=1e-9)
+    lower = _check_stops(mesh, apex[inside], patches.centre[inside], patches.radius[inside],
+                         tuple(b[inside] for b in boxes), stops[inside], mesh.epsilon, rng)
+    assert (lower < 0.5 * near_side[inside]).mean() > 0.5      # where the triangles' own spheres stop short
