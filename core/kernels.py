@@ -300,8 +300,17 @@ def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, q, target, radius, bo
     - The plane through e and an edge: the triangle on one side of it, the patch strictly on the other (the
       triangle seen from e off to one side of the patch: a wall of another room in the plane of this one's).
     """
+    # Each rule needs its plane's side of e and of the triangle clear of the rounding of the products that
+    # decide it, at the scene's scale: not for an emitter on (or next to) the triangle's plane or an edge's
+    # line, nor for a sliver whose computed normal is not its plane's.
+    scale = max(far, abs(e0), abs(e1), abs(e2))
+    length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    ab0, ab1, ab2 = tri[k, 1, 0] - tri[k, 0, 0], tri[k, 1, 1] - tri[k, 0, 1], tri[k, 1, 2] - tri[k, 0, 2]
+    ac0, ac1, ac2 = tri[k, 2, 0] - tri[k, 0, 0], tri[k, 2, 1] - tri[k, 0, 1], tri[k, 2, 2] - tri[k, 0, 2]
+    if length < 1e-8 * math.sqrt((ab0 * ab0 + ab1 * ab1 + ab2 * ab2) * (ac0 * ac0 + ac1 * ac1 + ac2 * ac2)):
+        return False
     se = n0 * e0 + n1 * e1 + n2 * e2 - off
-    if se == 0.0:
+    if abs(se) <= 1e-10 * length * scale:
         return False
     if se > 0.0:
         low = patch_low(n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half)
@@ -311,22 +320,23 @@ def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, q, target, radius, bo
         high = -patch_low(-n0, -n1, -n2, -off, q, target, radius, box_centre, box_axes, box_half)
         if high <= 0.0 or high * far <= -0.5 * eps * se:
             return True
-    scale = max(far, abs(e0), abs(e1), abs(e2))
     for i in range(3):
         j, m = (i + 1) % 3, (i + 2) % 3
         a0, a1, a2 = tri[k, i, 0], tri[k, i, 1], tri[k, i, 2]
         d0, d1, d2 = tri[k, j, 0] - a0, tri[k, j, 1] - a1, tri[k, j, 2] - a2
         w0, w1, w2 = e0 - a0, e1 - a1, e2 - a2
         m0, m1, m2 = d1 * w2 - d2 * w1, d2 * w0 - d0 * w2, d0 * w1 - d1 * w0
-        side = m0 * (tri[k, m, 0] - a0) + m1 * (tri[k, m, 1] - a1) + m2 * (tri[k, m, 2] - a2)
-        if side == 0.0:
+        # m's error is about 1e-16 |d| |w| whatever its length (e near the edge's line: m short, its
+        # direction loose), so both sides are judged against that.
+        size = math.sqrt((d0 * d0 + d1 * d1 + d2 * d2) * (w0 * w0 + w1 * w1 + w2 * w2))
+        g0, g1, g2 = tri[k, m, 0] - a0, tri[k, m, 1] - a1, tri[k, m, 2] - a2
+        side = m0 * g0 + m1 * g1 + m2 * g2
+        if abs(side) <= 1e-10 * size * math.sqrt(g0 * g0 + g1 * g1 + g2 * g2):
             continue
         if side > 0.0:
             m0, m1, m2 = -m0, -m1, -m2
-        # Strictly on the far side, by more than the rounding of these products at the scene's scale.
-        tol = 1e-10 * math.sqrt(m0 * m0 + m1 * m1 + m2 * m2) * scale
         if patch_low(m0, m1, m2, m0 * a0 + m1 * a1 + m2 * a2, q, target, radius, box_centre, box_axes,
-                     box_half) > tol:
+                     box_half) > 1e-10 * size * scale:
             return True
     return False
 

@@ -323,12 +323,12 @@ class ProofGeometry:
 def _proven_stops(geometry: ProofGeometry, patches, emitter, patch, eps):
     """(k,) how far from each emitter (k, 3) towards its patch (k,) the shaft is proven empty (0: not at all):
     by the distance bound's sphere tracing, or with the kernels exactly, to the nearest triangle that may meet
-    the cone and whose shadow from the emitter may hold a point of the patch's box (but for the segments' last
-    eps / 2)."""
+    the cone and whose shadow from the emitter may hold a point of the patch (its sphere and box; but for the
+    segments' last eps / 2)."""
     if geometry.planes is not None:
         centre, axes, half = geometry.boxes
         return compiled.cone_stops(geometry.field, geometry.planes, emitter, patches.centre[patch],
-                                   patches.radius[patch], (centre[patch], axes[patch], half[patch], eps))
+                                   patches.radius[patch], (centre[patch], axes[patch], half[patch]), eps)
     return geometry.field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
 
 
@@ -537,6 +537,10 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         t = time.perf_counter()
         if proof_geometry is None:
             proof_geometry = ProofGeometry.of(samples, mesh, sensor, patches, kernels)
+        elif (proof_geometry.boxes is not None) != kernels or \
+                (kernels and len(proof_geometry.boxes[0]) != P):
+            # The boxes bound the patches' samples: another patching's would make unsound stops.
+            raise ValueError("proof_geometry was made for other patches or kernels than this call's")
         clearance = proof_geometry.clearance
         # Per (position, patch): the laser's far part, -1 not tried yet, else the stop distance (0 = unproven).
         laser_stop = np.full((len(positions), P), -1.0, dtype=np.float32)

@@ -7,7 +7,7 @@ distance t from e that the block's shaft is proven empty to:
 - the far part, every point within t of e: for a patch (bounding sphere c, rho) all far parts lie in the cone
   from e tangent to the sphere, one cone per (emitter, patch) block. With the compiled kernels t is exact:
   the distance from e to the nearest triangle that may meet the cone and whose shadow from e may hold a point
-  of the patch's box, at most to the sphere's near side (`core/kernels.cone_stops` on the triangle tree: the
+  of the patch (its sphere and box), at most to the sphere's near side (`core/kernels.cone_stops` on the triangle tree: the
   wall or floor a patch lies on stops nothing, nor a wall that a plane through e and one of its edges keeps
   to one side, so in a convex room every shaft is empty); in numpy
   `core/distance_field.DistanceBound.cone_free` sphere-traces the cone on a lower bound of the distance to

@@ -186,9 +186,9 @@ def _check_stops(mesh, apex, centre, radius, boxes, stops, eps, rng):
 def test_cone_stops_are_the_nearest_triangle_whose_shadow_may_hold_the_patch():
     """kernels.cone_stops on the two blocks from random apexes to random patches on the surface (spheres,
     with boxes of the sample's normal frame, thin as a planar patch's or thick): no segment from the apex to
-    a point of the patch meets a triangle nearer than the stop; and the stop is at least the distance to the
-    nearest triangle whose own bounding sphere meets the cone (the tree may rule out more: a triangle lies in
-    its node's sphere, its bounding sphere need not; so may the shadows)."""
+    a point of the patch meets a triangle nearer than the stop but within eps / 2 of its end; and the stop is
+    at least the distance to the nearest triangle whose own bounding sphere meets the cone (the tree may rule
+    out more: a triangle lies in its node's sphere, its bounding sphere need not; so may the shadows)."""
     from core import compiled
     from core.visibility_proofs import tangent_frames
     mesh = TargetMesh.from_arrays(*two_blocks())
@@ -201,22 +201,22 @@ def test_cone_stops_are_the_nearest_triangle_whose_shadow_may_hold_the_patch():
     half = radius[:, None] * rng.uniform(0.2, 1.0, (400, 3))
     half[:300, 0] = 1e-9                                     # most patches planar, in their face's plane
     boxes = (samples.points, axes, half)
-    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, samples.points, radius,
-                                boxes + (mesh.epsilon,))
+    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, samples.points, radius, boxes,
+                                mesh.epsilon)
     lower = _check_stops(mesh, apex, samples.points, radius, boxes, stops, mesh.epsilon, rng)
     length = np.linalg.norm(samples.points - apex, axis=1)
     assert (lower * (1 - 1e-9) <= stops).all()
     # Many cones meet something before their sphere (another block, the floor), and the stop says so...
     assert 0.1 * len(apex) < (stops < length - radius - 1e-9).sum()
-    # ...and the planar patches' own faces, which the cones meet at once, stop none of them.
+    # ...and the planar patches' own faces, which the cones meet at once, no longer stop a third of them.
     assert (stops[:300] > lower[:300] * (1 + 1e-6)).sum() > 0.3 * 300
 
 
 @needs_numba
 def test_in_a_convex_room_every_shaft_is_empty():
     """From any point inside a box room to a patch on its walls, floor or ceiling, no triangle's shadow holds
-    the patch: every stop is the sphere's near side, though every cone meets the patch's own wall first, and
-    the wall beside it when the patch lies at a corner."""
+    the patch: every stop is the sphere's near side, though most cones meet a wall (the patch's own, or the
+    one beside it) well before it."""
     from core import compiled
     v, f = box((-2, -3, 0), (2, 3, 2.5), inward=True)
     mesh = TargetMesh.from_arrays(v, f)
@@ -227,8 +227,8 @@ def test_in_a_convex_room_every_shaft_is_empty():
     P = len(patches.radius)
     apex = rng.uniform((-1.9, -2.9, 0.1), (1.9, 2.9, 2.4), (P, 3))
     flat = compiled.flat_tree(TriangleTree.of(mesh.vertices, mesh.faces))
-    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, patches.centre, patches.radius,
-                                boxes + (mesh.epsilon,))
+    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, patches.centre, patches.radius, boxes,
+                                mesh.epsilon)
     near_side = np.linalg.norm(patches.centre - apex, axis=1) - patches.radius
     inside = near_side > 0
     assert inside.sum() > 0.9 * P and (patches.size > 1).mean() > 0.8
@@ -236,3 +236,64 @@ def test_in_a_convex_room_every_shaft_is_empty():
     lower = _check_stops(mesh, apex[inside], patches.centre[inside], patches.radius[inside],
                          tuple(b[inside] for b in boxes), stops[inside], mesh.epsilon, rng)
     assert (lower < 0.5 * near_side[inside]).mean() > 0.5      # where the triangles' own spheres stop short
+
+
+def _one_triangle_stop(tri, apex, point, radius, half, eps):
+    from core import compiled
+    flat = compiled.flat_tree(TriangleTree.of(np.asarray(tri, dtype=float), np.array([[0, 1, 2]])))
+    return compiled.cone_stops(flat, compiled.triangle_planes(flat), np.asarray(apex, dtype=float)[None],
+                               np.asarray(point, dtype=float)[None], np.array([radius]),
+                               (np.asarray(point, dtype=float)[None], np.eye(3)[None], np.array([half])), eps)[0]
+
+
+@needs_numba
+@pytest.mark.parametrize("fraction, skipped", [(0.4, True), (0.6, False)])
+def test_a_patch_just_behind_a_floor_is_skipped_only_within_half_eps(fraction, skipped):
+    """A patch a hair below a floor triangle, seen from above it: the segment crosses the floor `fraction` eps
+    from its end. Within eps / 2 the crossing is a free hit (the contract frees hits within eps of the end),
+    so the floor is skipped and the stop is the sphere's near side; beyond, the floor stops the cone at its
+    distance from the apex, as a ray confirms."""
+    eps, h, x = 1e-3, 1.0, 3.0
+    apex = np.array([0.0, 0.0, h])
+    # The crossing of the segment from the apex to (x, 0, -depth) lies |segment| depth / (h + depth) from
+    # its end: that is fraction * eps at the fixed point.
+    depth = 0.0
+    for _ in range(20):
+        depth = fraction * eps * (h + depth) / math.hypot(x, h + depth)
+    point = np.array([x, 0.0, -depth])
+    floor = [(-10.0, -10.0, 0.0), (10.0, -10.0, 0.0), (0.0, 10.0, 0.0)]
+    stop = _one_triangle_stop(floor, apex, point, 1e-7, (1e-7, 1e-7, 1e-12), eps)
+    span = np.linalg.norm(point - apex)
+    hit, _ = NumpyRayCaster(np.array(floor), np.array([[0, 1, 2]])).first_hit(
+        apex[None], ((point - apex) / span)[None], np.array([span]))
+    assert hit[0] == pytest.approx(span - fraction * eps, abs=1e-9)
+    if skipped:
+        assert stop == pytest.approx(span - 1e-7, rel=1e-9)
+    else:
+        assert stop == pytest.approx(h, rel=1e-9)
+
+
+@needs_numba
+@pytest.mark.parametrize("case", ["emitter on the triangle", "emitter on an edge's line"])
+def test_an_emitter_within_rounding_of_a_triangle_or_its_edge_proves_nothing_through_it(case):
+    """Where the emitter lies on a triangle's plane or on the line through one of its edges, up to rounding,
+    the side of it that a plane's test needs is the rounding's: the triangle is not skipped, and the stop is
+    no farther than the ray's hit (found by a reviewer: the skip had claimed the whole shaft in both)."""
+    tri, e, y = {
+        "emitter on the triangle": (
+            [[-0.2530127419683682, -0.17405873334188893, 0.2660010431458993],
+             [-0.9907427522940478, -0.4726864438158914, 0.8714561797183193],
+             [-0.1365433482799225, -1.2034346718379445, 0.39569320782523176]],
+            [-0.46009961418077955, -0.6167266163319083, 0.5110501435631501],
+            [0.5873322278450569, -0.20097217500748316, 2.0464551861214315]),
+        "emitter on an edge's line": (
+            [[-0.8556359117738742, -0.5171423090193705, 0.17197854941061075],
+             [0.13036506334899545, 0.00147607392479468, 0.2659841339741305],
+             [-0.6618657131914574, 0.5791906207457423, 0.06947383120713119]],
+            [-1.4540964897319117, 1.1569051675666913, -0.1270364715598583],
+            [0.9214160687157446, -0.5778534242088635, 0.46250293587476])}[case]
+    tri, e, y = np.array(tri), np.array(e), np.array(y)
+    span = np.linalg.norm(y - e)
+    hit, _ = NumpyRayCaster(tri, np.array([[0, 1, 2]])).first_hit(e[None], ((y - e) / span)[None], np.array([span]))
+    assert hit[0] < span - 1e-3                                  # the ray is blocked well before its end
+    assert _one_triangle_stop(tri, e, y, 1e-9, (1e-9, 1e-9, 1e-9), 3e-4) <= hit[0]
