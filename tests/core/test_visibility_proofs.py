@@ -297,3 +297,19 @@ def test_an_emitter_within_rounding_of_a_triangle_or_its_edge_proves_nothing_thr
     hit, _ = NumpyRayCaster(tri, np.array([[0, 1, 2]])).first_hit(e[None], ((y - e) / span)[None], np.array([span]))
     assert hit[0] < span - 1e-3                                  # the ray is blocked well before its end
     assert _one_triangle_stop(tri, e, y, 1e-9, (1e-9, 1e-9, 1e-9), 3e-4) <= hit[0]
+
+
+@needs_numba
+def test_proof_geometry_of_other_patches_is_refused():
+    """The patches' boxes bound their samples: a ProofGeometry made for another patching would give unsound
+    stops, so compute refuses it."""
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    samples = sample_surface(mesh, 200, seed=1)
+    sensor = preset("desktop-triangulation")
+    cands = generate("view-sphere", mesh, sensor, 6, seed=1)
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    coarse = measurability.build_patches(samples.points, samples.normals, samples.weights, target_size=32)
+    other = measurability.ProofGeometry.of(samples, mesh, sensor, coarse, kernels=True)
+    with pytest.raises(ValueError, match="proof_geometry was made for other patches"):
+        measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical",
+                              kernels=True, proof_geometry=other)
