@@ -391,11 +391,13 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     (None: `kernels_for`'s choice).
 
     The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 7-10 us a
-    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.45 a measurable pair against
-    culling's 1.39). Only Blender's BVH tree, one Python call a ray (about 3 us), makes that pay, and only at
-    scale: with the kernels from HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (bunny 1,000^2
-    0.60 s against culling's 0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.76 s on 2 threads
-    against 2.15 s on one; 10,000^2 26.6 s against 48.4 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On Embree
+    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.44 a measurable pair against
+    culling's 1.39; the floor of rooms 20,000 x 3,000 1.33 against occlusion's 2.07). Only Blender's BVH tree,
+    one Python call a ray (about 3 us), makes that pay, and only at scale: with the kernels from
+    HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (bunny 1,000^2 0.60 s against culling's
+    0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.79 s on 2 threads against 2.31 s on one;
+    10,000^2 27.0 s against 48.4 s the day before; the floor 38.7 s against occlusion's 44.9 s); in numpy from
+    HIERARCHICAL_MIN_PAIRS on. On Embree
     (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per (position,
     patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
