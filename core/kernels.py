@@ -275,30 +275,27 @@ def sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
 
 
 @njit(inline="always", error_model="numpy")
-def patch_low(n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half):
-    """A lower bound of n . y - off (n of any length) over patch q's points: those within radius[q] of
-    target[q] and in its box (box_centre[q] + sum of x_i box_axes[q, i], |x_i| <= box_half[q, i]); the larger
-    of the sphere's and the box's bounds."""
-    sphere = n0 * target[q, 0] + n1 * target[q, 1] + n2 * target[q, 2] - off \
-        - math.sqrt(n0 * n0 + n1 * n1 + n2 * n2) * radius[q]
-    box = n0 * box_centre[q, 0] + n1 * box_centre[q, 1] + n2 * box_centre[q, 2] - off
-    for i in range(3):
-        box -= abs(n0 * box_axes[q, i, 0] + n1 * box_axes[q, i, 1] + n2 * box_axes[q, i, 2]) * box_half[q, i]
-    return max(sphere, box)
+def patch_low(n0, n1, n2, off, points, first, count):
+    """The least n . y - off (n of any length) over a patch's samples: points[first:first + count]."""
+    low = math.inf
+    for i in range(first, first + count):
+        v = n0 * points[i, 0] + n1 * points[i, 1] + n2 * points[i, 2] - off
+        if v < low:
+            low = v
+    return low
 
 
 @njit(inline="always", error_model="numpy")
-def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half,
-                      far, eps):
-    """Whether no segment from the apex e to a point of the patch (`patch_low`'s) meets triangle tri[k] (plane
-    n . y = off, n of any length) but within eps / 2 of its end: the patch outside the triangle's shadow from
-    e, as one of four planes shows.
+def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, points, first, count, far, eps):
+    """Whether no segment from the apex e to a sample of the patch (points[first:first + count]) meets
+    triangle tri[k] (plane n . y = off, n of any length) but within eps / 2 of its end: the samples outside
+    the triangle's shadow from e, as one of four planes shows.
 
-    - The triangle's plane: the patch on e's side of it (a wall or floor the patch lies on, a wall behind the
-      apex), or so little beyond that a segment, at most `far` long, crosses it within eps / 2 of its end
+    - The triangle's plane: the samples on e's side of it (a wall or floor the patch lies on, a wall behind
+      the apex), or so little beyond that a segment, at most `far` long, crosses it within eps / 2 of its end
       (where the contract calls a hit free).
-    - The plane through e and an edge: the triangle on one side of it, the patch strictly on the other (the
-      triangle seen from e off to one side of the patch: a wall of another room in the plane of this one's).
+    - The plane through e and an edge: the triangle on one side of it, the samples strictly on the other (a
+      wall beside the line of sight, a wall of another room in the plane of this one's seen through a door).
     """
     # Each rule needs its plane's side of e and of the triangle clear of the rounding of the products that
     # decide it, at the scene's scale: not for an emitter on (or next to) the triangle's plane or an edge's
@@ -312,14 +309,11 @@ def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, q, target, radius, bo
     se = n0 * e0 + n1 * e1 + n2 * e2 - off
     if abs(se) <= 1e-10 * length * scale:
         return False
-    if se > 0.0:
-        low = patch_low(n0, n1, n2, off, q, target, radius, box_centre, box_axes, box_half)
-        if low >= 0.0 or -low * far <= 0.5 * eps * se:
-            return True
-    else:
-        high = -patch_low(-n0, -n1, -n2, -off, q, target, radius, box_centre, box_axes, box_half)
-        if high <= 0.0 or high * far <= -0.5 * eps * se:
-            return True
+    # The samples' least height on e's side of the plane.
+    sg = 1.0 if se > 0.0 else -1.0
+    low = patch_low(sg * n0, sg * n1, sg * n2, sg * off, points, first, count)
+    if low >= 0.0 or -low * far <= 0.5 * eps * abs(se):
+        return True
     for i in range(3):
         j, m = (i + 1) % 3, (i + 2) % 3
         a0, a1, a2 = tri[k, i, 0], tri[k, i, 1], tri[k, i, 2]
@@ -335,28 +329,27 @@ def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, q, target, radius, bo
             continue
         if side > 0.0:
             m0, m1, m2 = -m0, -m1, -m2
-        if patch_low(m0, m1, m2, m0 * a0 + m1 * a1 + m2 * a2, q, target, radius, box_centre, box_axes,
-                     box_half) > 1e-10 * size * scale:
+        if patch_low(m0, m1, m2, m0 * a0 + m1 * a1 + m2 * a2, points, first, count) > 1e-10 * size * scale:
             return True
     return False
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def cone_stops(apex, target, radius, box_centre, box_axes, box_half, eps, node_centre, node_radius, level_start,
+def cone_stops(apex, target, radius, points, first, count, eps, node_centre, node_radius, level_start,
                leaf_centre, leaf_radius, tri, leaf, tri_normal, tri_offset, out):
-    """How far from each apex (q, 3) the segments to the points of its patch are free of triangles: the
-    distance from the apex to the nearest triangle that may meet the cone from the apex tangent to the patch's
-    sphere (target (q, 3), radius (q,); every segment lies in it) and whose shadow from the apex may hold a
-    point of the patch (`triangle_kept_off`), at most to the
-    sphere's near side |target - apex| - radius; 0 where the apex is in the sphere. The patch: the points of
-    the sphere in its box (`patch_low`: box_centre (q, 3), box_axes (q, 3, 3) unit rows, box_half (q, 3)); a
-    segment to it may meet a triangle nearer than the stop only within eps / 2 of its end.
+    """How far from each apex (q, 3) the segments to the samples of its patch (points[first[q]:][:count[q]],
+    all within radius (q,) of target (q, 3)) are free of triangles but within eps / 2 of their ends: the
+    distance from the apex to the nearest triangle that may meet the cone from the apex tangent to the
+    patch's sphere (every segment lies in it) and whose shadow from the apex may hold a sample
+    (`triangle_kept_off`), at most to the sphere's near side |target - apex| - radius; 0 where the apex is in
+    the sphere.
 
     The triangle tree (core/triangle_tree.py) flattened: level l's node spheres are node_centre, node_radius
     [level_start[l]:level_start[l + 1]], level 0 the leaves (leaf j holds tri[leaf * j:][:leaf]), the last
     level the root; node i of level l has children 2i and 2i + 1 on level l - 1. Each triangle has its own
-    bounding sphere (leaf_centre, leaf_radius). A node is opened only while it may meet the cone closer than
-    the nearest triangle found so far, nearer child first.
+    bounding sphere (leaf_centre, leaf_radius) and plane (tri_normal, tri_offset: compiled.triangle_planes).
+    A node is opened only while it may meet the cone closer than the nearest triangle found so far, nearer
+    child first.
     """
     levels = len(level_start) - 1
     stack_level = np.empty(4 * levels + 8, dtype=np.int64)
@@ -399,7 +392,7 @@ def cone_stops(apex, target, radius, box_centre, box_axes, box_half, eps, node_c
                     # The shadow last: only for the few triangles nearer than the nearest so far.
                     if dt < best and not triangle_kept_off(
                             e0, e1, e2, tri, k, tri_normal[k, 0], tri_normal[k, 1], tri_normal[k, 2], tri_offset[k],
-                            q, target, radius, box_centre, box_axes, box_half, length + radius[q], eps):
+                            points, first[q], count[q], length + radius[q], eps):
                         best = dt
                 continue
             size = level_start[lv] - level_start[lv - 1]

@@ -278,34 +278,24 @@ CELLS_PER_WORKER = 4
 MAX_WORKERS = 8
 
 
-def patch_boxes(points, patches: Patches):
-    """((P, 3), (P, 3, 3), (P, 3)) each patch's box around its samples (s, 3), in a frame of its normal and two
-    tangents (the world axes where the normals cancel): centre, axes (unit rows) and half extents, widened
-    by a hair for the rounding of the projections."""
-    P = len(patches.radius)
-    length = np.linalg.norm(patches.normal, axis=1)
-    unit = length > 0.5
-    axes = np.repeat(np.eye(3)[None], P, axis=0)
-    normal = patches.normal[unit] / length[unit, None]
-    axes[unit] = np.concatenate([normal[:, None, :], visibility_proofs.tangent_frames(normal)], axis=1)
-    x = np.einsum("kj,kij->ki", points[patches.order], np.repeat(axes, patches.size, axis=0))
-    lo, hi = np.minimum.reduceat(x, patches.start), np.maximum.reduceat(x, patches.start)
-    centre = np.einsum("ki,kij->kj", 0.5 * (lo + hi), axes)
-    scale = np.abs(points).max() if len(points) else 0.0
-    return centre, axes, 0.5 * (hi - lo) * (1 + 1e-9) + 1e-12 * scale
-
-
 @dataclass(frozen=True)
 class ProofGeometry:
     """What the hierarchical proofs know of the mesh and the samples, made once for all views: the far parts'
-    `field` (kernels: compiled.flat_tree of the triangle tree; else the distance bound), with the kernels the
-    triangles' `planes` (compiled.triangle_planes) and the patches' boxes (`patch_boxes`), and the samples'
-    local clearance."""
+    `field` (kernels: compiled.flat_tree of the triangle tree; else the distance bound) and the samples' local
+    clearance; with the kernels also the triangles' `planes` (compiled.triangle_planes) and the samples in
+    their patches' order (`sorted_points` (s, 3), `order` the patches.order it was made with), for the shadow
+    tests."""
 
     field: object
     clearance: visibility_proofs.LocalClearance
     planes: tuple | None = None
-    boxes: tuple | None = None
+    sorted_points: np.ndarray | None = None
+    order: np.ndarray | None = None
+
+    @property
+    def compiled(self) -> bool:
+        """Made for the compiled kernels (the exact cones)."""
+        return self.planes is not None
 
     @classmethod
     def of(cls, samples: SurfaceSamples, mesh, sensor: Sensor, patches: Patches, kernels: bool) -> "ProofGeometry":
@@ -317,18 +307,26 @@ class ProofGeometry:
                                                         field if kernels else None)
         if not kernels:
             return cls(field, clearance)
-        return cls(field, clearance, compiled.triangle_planes(field), patch_boxes(samples.points, patches))
+        return cls(field, clearance, compiled.triangle_planes(field),
+                   np.ascontiguousarray(samples.points[patches.order]), patches.order)
+
+    def made_for(self, patches: Patches, kernels: bool) -> bool:
+        """Whether this geometry serves `patches` with or without the kernels (the shadow tests read the
+        patches' samples in its order)."""
+        if self.compiled != bool(kernels):
+            return False
+        return not kernels or self.order is patches.order or np.array_equal(self.order, patches.order)
 
 
 def _proven_stops(geometry: ProofGeometry, patches, emitter, patch, eps):
     """(k,) how far from each emitter (k, 3) towards its patch (k,) the shaft is proven empty (0: not at all):
     by the distance bound's sphere tracing, or with the kernels exactly, to the nearest triangle that may meet
-    the cone and whose shadow from the emitter may hold a point of the patch (its sphere and box; but for the
-    segments' last eps / 2)."""
-    if geometry.planes is not None:
-        centre, axes, half = geometry.boxes
+    the cone and whose shadow from the emitter may hold a sample of the patch (but for the segments' last
+    eps / 2)."""
+    if geometry.compiled:
         return compiled.cone_stops(geometry.field, geometry.planes, emitter, patches.centre[patch],
-                                   patches.radius[patch], (centre[patch], axes[patch], half[patch]), eps)
+                                   patches.radius[patch], geometry.sorted_points, patches.start[patch],
+                                   patches.size[patch], eps)
     return geometry.field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
 
 
@@ -539,9 +537,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         t = time.perf_counter()
         if proof_geometry is None:
             proof_geometry = ProofGeometry.of(samples, mesh, sensor, patches, kernels)
-        elif (proof_geometry.boxes is not None) != kernels or \
-                (kernels and len(proof_geometry.boxes[0]) != P):
-            # The boxes bound the patches' samples: another patching's would make unsound stops.
+        elif not proof_geometry.made_for(patches, kernels):
+            # The shadow tests read the patches' samples: another patching's would make unsound stops.
             raise ValueError("proof_geometry was made for other patches or kernels than this call's")
         clearance = proof_geometry.clearance
         # Per (position, patch): the laser's far part, -1 not tried yet, else the stop distance (0 = unproven).

@@ -6,10 +6,10 @@ distance t from e that the block's shaft is proven empty to:
 
 - the far part, every point within t of e: for a patch (bounding sphere c, rho) all far parts lie in the cone
   from e tangent to the sphere, one cone per (emitter, patch) block. With the compiled kernels t is exact:
-  the distance from e to the nearest triangle that may meet the cone and whose shadow from e may hold a point
-  of the patch (its sphere and box), at most to the sphere's near side (`core/kernels.cone_stops` on the triangle tree: the
-  wall or floor a patch lies on stops nothing, nor a wall that a plane through e and one of its edges keeps
-  to one side, so in a convex room every shaft is empty); in numpy
+  the distance from e to the nearest triangle that may meet the cone and whose shadow from e may hold one of
+  the patch's samples, at most to the sphere's near side (`core/kernels.cone_stops` on the triangle tree:
+  the wall or floor a patch lies on stops nothing, nor a wall that a plane through e and one of its edges
+  keeps to one side, so in a convex room every shaft is empty); in numpy
   `core/distance_field.DistanceBound.cone_free` sphere-traces the cone on a lower bound of the distance to
   the mesh and stops where the bound no longer clears it (near the patch's own surface, or sooner: fewer
   segments proven);
@@ -26,10 +26,10 @@ Cost: the clearance is one traversal of the triangle tree (`core/triangle_tree.p
 lies within its reach above the elevation limit (it grows with the triangles within reach: the reach squared
 on a fine mesh), paid once for all views; the far part a few dozen lookups per block; the near part O(1) per
 pair. Measured (benchmarks/hierarchical.py, bunny 2,000^2): 0.71 rays a measurable pair with the distance
-bound, 0.15 with the exact cones tried on every block, against culling's 1.39; a cone costs about 10 us (the
-kernel), so they pay only against Blender's BVH tree, whose rays cost about 3 us, and only at scale
-(measurability.auto_method). On the floor of rooms (20,000 x 3,000) the shadows took the rays from 22.9 M
-to 15.5 M (1.33 a measurable pair), most of the rest for pairs behind walls.
+bound, 0.15 with the exact cones tried on every block, against culling's 1.39; a cone costs about 5-10 us
+(the kernel), so they pay only against Blender's BVH tree, whose rays cost about 3 us, and only at scale
+(measurability.auto_method). On the floor of rooms (20,000 x 3,000) the shadows took the rays from 22.9 M to
+15.5 M (1.33 a measurable pair): about 6 M probes and 7.4 M for pairs behind walls that no probe proved.
 """
 
 from __future__ import annotations

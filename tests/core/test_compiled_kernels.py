@@ -182,7 +182,7 @@ def test_the_kernels_cache_goes_where_the_extension_says(tmp_path):
             "flat = compiled.flat_tree(__import__('core.triangle_tree', fromlist=['x']).TriangleTree.of("
             "np.eye(3), np.array([[0, 1, 2]])));"
             "out = compiled.cone_stops(flat, compiled.triangle_planes(flat), np.zeros((1, 3)), np.ones((1, 3)),"
-            " np.full(1, 0.1), (np.ones((1, 3)), np.eye(3)[None], np.full((1, 3), 0.1)), 1e-4);"
+            " np.full(1, 0.1), np.ones((1, 3)), np.zeros(1, dtype=int), np.ones(1, dtype=int), 1e-4);"
             "assert config.CACHE_DIR == before; print(out[0])")
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     pycache = os.path.join(root, "core", "__pycache__")

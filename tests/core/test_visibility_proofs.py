@@ -145,21 +145,11 @@ def test_unknown_method_is_refused():
                               method="fast")
 
 
-def _patch_points(rng, centre, radius, box, count):
-    """(count, 3) random points of a patch: within `radius` of `centre` and in `box` (centre, axes, half)."""
-    b_centre, axes, half = box
-    out = [centre[None]]                     # the samples' mean: in both
-    x = b_centre + (rng.uniform(-1, 1, (20 * count, 3)) * half) @ axes
-    x[: count // 4] = b_centre + (np.sign(rng.uniform(-1, 1, (count // 4, 3))) * half) @ axes   # corners
-    out.append(x[np.linalg.norm(x - centre, axis=1) <= radius])
-    return np.vstack(out)[:count]
-
-
-def _check_stops(mesh, apex, centre, radius, boxes, stops, eps, rng):
-    """No segment from an apex to a point of its patch meets a triangle nearer than min(stop, its length -
-    eps / 2) (NumpyRayCaster's first hit); returns the stops' lower bounds: the distance to the nearest
-    triangle whose own bounding sphere meets the cone to the sphere, out to the sphere's near side (the
-    kernel rules out more triangles: those whose shadow misses the patch)."""
+def _check_stops(mesh, apex, centre, radius, points, first, count, stops, eps):
+    """No segment from an apex to a sample of its patch (points[first:][:count]) meets a triangle nearer than
+    min(stop, its length - eps / 2) (NumpyRayCaster's first hit); returns the stops' lower bounds: the
+    distance to the nearest triangle whose own bounding sphere meets the cone to the sphere, out to the
+    sphere's near side (the kernel rules out more triangles: those whose shadow misses the samples)."""
     tri = mesh.vertices[mesh.faces]
     t_centre = 0.5 * (tri.min(axis=1) + tri.max(axis=1))
     reach = np.linalg.norm(tri - t_centre[:, None, :], axis=2).max(axis=1)
@@ -175,7 +165,7 @@ def _check_stops(mesh, apex, centre, radius, boxes, stops, eps, rng):
         lower[q] = min(length - radius[q], nearest_triangle_distance(apex[q][None], tri[meets])[0]) \
             if meets.any() else length - radius[q]
         assert stops[q] <= max(length - radius[q], 0.0)
-        d = _patch_points(rng, centre[q], radius[q], tuple(b[q] for b in boxes), 200) - apex[q]
+        d = points[first[q]:first[q] + count[q]] - apex[q]
         span = np.linalg.norm(d, axis=1)
         hit, _ = caster.first_hit(np.repeat(apex[q][None], len(d), axis=0), d / span[:, None], span)
         assert (hit >= np.minimum(stops[q], span - 0.5 * eps)).all()
@@ -184,66 +174,74 @@ def _check_stops(mesh, apex, centre, radius, boxes, stops, eps, rng):
 
 @needs_numba
 def test_cone_stops_are_the_nearest_triangle_whose_shadow_may_hold_the_patch():
-    """kernels.cone_stops on the two blocks from random apexes to random patches on the surface (spheres,
-    with boxes of the sample's normal frame, thin as a planar patch's or thick): no segment from the apex to
-    a point of the patch meets a triangle nearer than the stop but within eps / 2 of its end; and the stop is
-    at least the distance to the nearest triangle whose own bounding sphere meets the cone (the tree may rule
-    out more: a triangle lies in its node's sphere, its bounding sphere need not; so may the shadows)."""
+    """kernels.cone_stops on the two blocks from random apexes to random patches on the surface (a sample and
+    three points within the sphere around it: in its face's plane, or anywhere in the sphere): no segment
+    from the apex to a point of the patch meets a triangle nearer than the stop but within eps / 2 of its
+    end; and the stop is at least the distance to the nearest triangle whose own bounding sphere meets the
+    cone (the tree may rule out more: a triangle lies in its node's sphere, its bounding sphere need not; so
+    may the shadows)."""
     from core import compiled
-    from core.visibility_proofs import tangent_frames
     mesh = TargetMesh.from_arrays(*two_blocks())
     flat = compiled.flat_tree(TriangleTree.of(mesh.vertices, mesh.faces))
     rng = np.random.default_rng(7)
-    samples = sample_surface(mesh, 400, seed=7)
-    apex = samples.points + samples.normals * rng.uniform(0.02, 0.3, (400, 1)) + rng.normal(scale=0.05, size=(400, 3))
-    radius = rng.uniform(0.001, 0.02, 400)
-    axes = np.concatenate([samples.normals[:, None, :], tangent_frames(samples.normals)], axis=1)
-    half = radius[:, None] * rng.uniform(0.2, 1.0, (400, 3))
-    half[:300, 0] = 1e-9                                     # most patches planar, in their face's plane
-    boxes = (samples.points, axes, half)
-    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, samples.points, radius, boxes,
-                                mesh.epsilon)
-    lower = _check_stops(mesh, apex, samples.points, radius, boxes, stops, mesh.epsilon, rng)
+    q = 400
+    samples = sample_surface(mesh, q, seed=7)
+    apex = samples.points + samples.normals * rng.uniform(0.02, 0.3, (q, 1)) + rng.normal(scale=0.05, size=(q, 3))
+    radius = rng.uniform(0.001, 0.02, q)
+    offsets = rng.normal(size=(q, 3, 3))
+    planar = np.arange(q) < 300                      # most patches planar, in their face's plane
+    offsets[planar] -= np.einsum("qkj,qj->qk", offsets[planar], samples.normals[planar])[..., None] \
+        * samples.normals[planar][:, None, :]
+    offsets *= (radius[:, None] * rng.uniform(0, 1, (q, 3)) / np.linalg.norm(offsets, axis=2))[..., None]
+    points = np.concatenate([samples.points[:, None, :], samples.points[:, None, :] + offsets], axis=1).reshape(-1, 3)
+    first, count = 4 * np.arange(q), np.full(q, 4)
+    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, samples.points, radius, points,
+                                first, count, mesh.epsilon)
+    lower = _check_stops(mesh, apex, samples.points, radius, points, first, count, stops, mesh.epsilon)
     length = np.linalg.norm(samples.points - apex, axis=1)
     assert (lower * (1 - 1e-9) <= stops).all()
     # Many cones meet something before their sphere (another block, the floor), and the stop says so...
-    assert 0.1 * len(apex) < (stops < length - radius - 1e-9).sum()
+    assert 0.1 * q < (stops < length - radius - 1e-9).sum()
     # ...and the planar patches' own faces, which the cones meet at once, no longer stop a third of them.
-    assert (stops[:300] > lower[:300] * (1 + 1e-6)).sum() > 0.3 * 300
+    assert (stops[planar] > lower[planar] * (1 + 1e-6)).sum() > 0.3 * planar.sum()
 
 
 @needs_numba
-def test_in_a_convex_room_every_shaft_is_empty():
-    """From any point inside a box room to a patch on its walls, floor or ceiling, no triangle's shadow holds
-    the patch: every stop is the sphere's near side, though most cones meet a wall (the patch's own, or the
-    one beside it) well before it."""
+@pytest.mark.parametrize("turn", [0.0, 30.0])
+def test_in_a_convex_room_every_shaft_is_empty(turn):
+    """From any point inside a box room (along the axes, or turned about the vertical) to a patch on its
+    walls, floor or ceiling, no triangle's shadow holds a sample: every stop is the sphere's near side, though
+    most cones meet a wall (the patch's own, or the one beside it) well before it."""
     from core import compiled
     v, f = box((-2, -3, 0), (2, 3, 2.5), inward=True)
-    mesh = TargetMesh.from_arrays(v, f)
+    c, s_ = math.cos(math.radians(turn)), math.sin(math.radians(turn))
+    turning = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    mesh = TargetMesh.from_arrays(v @ turning.T, f)
     samples = sample_surface(mesh, 600, seed=3)
     patches = measurability.build_patches(samples.points, samples.normals, samples.weights, target_size=8)
-    boxes = measurability.patch_boxes(samples.points, patches)
     rng = np.random.default_rng(3)
     P = len(patches.radius)
-    apex = rng.uniform((-1.9, -2.9, 0.1), (1.9, 2.9, 2.4), (P, 3))
+    apex = rng.uniform((-1.9, -2.9, 0.1), (1.9, 2.9, 2.4), (P, 3)) @ turning.T
     flat = compiled.flat_tree(TriangleTree.of(mesh.vertices, mesh.faces))
-    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, patches.centre, patches.radius, boxes,
-                                mesh.epsilon)
+    points = samples.points[patches.order]
+    stops = compiled.cone_stops(flat, compiled.triangle_planes(flat), apex, patches.centre, patches.radius,
+                                points, patches.start, patches.size, mesh.epsilon)
     near_side = np.linalg.norm(patches.centre - apex, axis=1) - patches.radius
     inside = near_side > 0
     assert inside.sum() > 0.9 * P and (patches.size > 1).mean() > 0.8
     np.testing.assert_allclose(stops[inside], near_side[inside], rtol=1e-9)
-    lower = _check_stops(mesh, apex[inside], patches.centre[inside], patches.radius[inside],
-                         tuple(b[inside] for b in boxes), stops[inside], mesh.epsilon, rng)
+    lower = _check_stops(mesh, apex[inside], patches.centre[inside], patches.radius[inside], points,
+                         patches.start[inside], patches.size[inside], stops[inside], mesh.epsilon)
     assert (lower < 0.5 * near_side[inside]).mean() > 0.5      # where the triangles' own spheres stop short
 
 
-def _one_triangle_stop(tri, apex, point, radius, half, eps):
+def _one_triangle_stop(tri, apex, point, radius, eps):
     from core import compiled
     flat = compiled.flat_tree(TriangleTree.of(np.asarray(tri, dtype=float), np.array([[0, 1, 2]])))
-    return compiled.cone_stops(flat, compiled.triangle_planes(flat), np.asarray(apex, dtype=float)[None],
-                               np.asarray(point, dtype=float)[None], np.array([radius]),
-                               (np.asarray(point, dtype=float)[None], np.eye(3)[None], np.array([half])), eps)[0]
+    point = np.asarray(point, dtype=float)[None]
+    return compiled.cone_stops(flat, compiled.triangle_planes(flat), np.asarray(apex, dtype=float)[None], point,
+                               np.array([radius]), point, np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64),
+                               eps)[0]
 
 
 @needs_numba
@@ -262,7 +260,7 @@ def test_a_patch_just_behind_a_floor_is_skipped_only_within_half_eps(fraction, s
         depth = fraction * eps * (h + depth) / math.hypot(x, h + depth)
     point = np.array([x, 0.0, -depth])
     floor = [(-10.0, -10.0, 0.0), (10.0, -10.0, 0.0), (0.0, 10.0, 0.0)]
-    stop = _one_triangle_stop(floor, apex, point, 1e-7, (1e-7, 1e-7, 1e-12), eps)
+    stop = _one_triangle_stop(floor, apex, point, 1e-7, eps)
     span = np.linalg.norm(point - apex)
     hit, _ = NumpyRayCaster(np.array(floor), np.array([[0, 1, 2]])).first_hit(
         apex[None], ((point - apex) / span)[None], np.array([span]))
@@ -296,20 +294,29 @@ def test_an_emitter_within_rounding_of_a_triangle_or_its_edge_proves_nothing_thr
     span = np.linalg.norm(y - e)
     hit, _ = NumpyRayCaster(tri, np.array([[0, 1, 2]])).first_hit(e[None], ((y - e) / span)[None], np.array([span]))
     assert hit[0] < span - 1e-3                                  # the ray is blocked well before its end
-    assert _one_triangle_stop(tri, e, y, 1e-9, (1e-9, 1e-9, 1e-9), 3e-4) <= hit[0]
+    assert _one_triangle_stop(tri, e, y, 1e-9, 3e-4) <= hit[0]
 
 
 @needs_numba
-def test_proof_geometry_of_other_patches_is_refused():
-    """The patches' boxes bound their samples: a ProofGeometry made for another patching would give unsound
-    stops, so compute refuses it."""
+@pytest.mark.parametrize("other", ["patching", "kernels"])
+def test_proof_geometry_of_other_patches_is_refused(other):
+    """The shadow tests read the patches' samples in the patches' order: a ProofGeometry made for another
+    patching (of the same count or not), or without the kernels, would give unsound stops or none, so compute
+    refuses it."""
     mesh = TargetMesh.from_arrays(*two_blocks())
     samples = sample_surface(mesh, 200, seed=1)
     sensor = preset("desktop-triangulation")
     cands = generate("view-sphere", mesh, sensor, 6, seed=1)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    coarse = measurability.build_patches(samples.points, samples.normals, samples.weights, target_size=32)
-    other = measurability.ProofGeometry.of(samples, mesh, sensor, coarse, kernels=True)
-    with pytest.raises(ValueError, match="proof_geometry was made for other patches"):
+    patches = measurability.patches_for(samples, "hierarchical")
+    if other == "patching":
+        # The same patches with their samples in another order: the same count, other samples in each.
+        mixed = measurability.Patches(patches.order[::-1].copy(), patches.start, patches.size, patches.centre,
+                                      patches.radius, patches.normal, patches.cone)
+        geometry = measurability.ProofGeometry.of(samples, mesh, sensor, mixed, kernels=True)
+    else:
+        geometry = measurability.ProofGeometry.of(samples, mesh, sensor, patches, kernels=False)
+    assert measurability.ProofGeometry.of(samples, mesh, sensor, patches, kernels=True).made_for(patches, True)
+    with pytest.raises(ValueError, match="proof_geometry was made for other patches or kernels"):
         measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical",
-                              kernels=True, proof_geometry=other)
+                              kernels=True, proof_geometry=geometry, patches=patches)
