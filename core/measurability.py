@@ -22,8 +22,9 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
 1c. With method="hierarchical" (and the mesh): each (emitter, patch) block with
    at least `proof_min_segments` segments that would need rays gets an
    empty-shaft proof of the far part of its segments (with the compiled kernels
-   exact: the nearest triangle that may meet the cone; else sphere tracing on a
-   distance bound), and each pair's near part is checked against its sample's
+   exact: the nearest triangle that may meet the cone and whose shadow from the
+   emitter may hold a sample of the patch; else sphere tracing on a distance
+   bound), and each pair's near part is checked against its sample's
    local clearance (core/visibility_proofs.py); a segment proven free costs no
    ray.
 3. Visibility rays for the survivors only (laser first, one ray per distinct
@@ -258,7 +259,8 @@ PROOF_PATCH_SIZE = 8
 PROOF_REACH = 4.0
 PROOF_VOXEL = 0.25
 # A block's shaft is tried only for at least this many segments that would need rays (a compiled shaft costs
-# about 7-10 us on the bunny, a ray on Blender's BVH tree about 3 us with its Python call).
+# about 10 us on the bunny, 5 on the floor of rooms, a ray on Blender's BVH tree about 3 us with its Python
+# call).
 PROOF_MIN_SEGMENTS = 3
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
@@ -388,16 +390,16 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     (benchmarks/hierarchical.py); "culling" without the mesh. `kernels`: whether the compiled kernels run
     (None: `kernels_for`'s choice).
 
-    The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 7-10 us a
-    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.44 a measurable pair against
-    culling's 1.39; the floor of rooms 20,000 x 3,000 1.33 against occlusion's 2.07). Only Blender's BVH tree,
-    one Python call a ray (about 3 us), makes that pay, and only at scale: with the kernels from
+    The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 5-12 us a
+    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.43 a measurable pair against
+    culling's 1.39; the floor of rooms 20,000 x 3,000: 1.32 against occlusion's 2.02 on BVH). Only Blender's
+    BVH tree, one Python call a ray (about 3 us), makes that pay, and only at scale: with the kernels from
     HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (bunny 1,000^2 0.60 s against culling's
-    0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.79 s on 2 threads against 2.31 s on one;
-    10,000^2 27.0 s against 48.4 s the day before; the floor 38.7 s against occlusion's 44.9 s); in numpy from
-    HIERARCHICAL_MIN_PAIRS on. On Embree
-    (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per (position,
-    patch of 8) stops would outgrow occlusion.MAX_BLOCK_STATES.
+    0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.77 s on 2 threads against 2.25 s on one;
+    10,000^2 26.5 s against culling's 48.4 s at the previous stop; the floor 39.9 s against occlusion's
+    44.9 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On Embree (0.2-0.4 us a ray) culling is faster at every
+    size measured. Above HIERARCHICAL_MAX_PAIRS its per (position, patch of 8) stops would outgrow
+    occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
     if kernels is None:
