@@ -179,15 +179,17 @@ def triangle_planes(flat):
     return normal, np.einsum("ij,ij->i", normal, tri[:, 0])
 
 
-def cone_stops(flat, planes, apex, target, radius, points, first, count, eps):
+def cone_stops(flat, planes, apex, target, radius, points, first, count, eps, reach=math.inf):
     """(q,) how far from each apex (q, 3) every segment to a sample of its patch (points[first[q]:][:count[q]],
     points (s, 3), first and count (q,), all within radius (q,) of target (q, 3)) is free of the triangles of
-    `flat` (`flat_tree`, with `triangle_planes`) but for its last eps / 2: kernels.cone_stops."""
+    `flat` (`flat_tree`, with `triangle_planes`) but for its last eps / 2; 0 where a triangle lies nearer than
+    the sphere's near side less `reach` (the samples' clearance limit: no pair of the block could be proven
+    then): kernels.cone_stops."""
     out = np.empty(len(apex))
     f64 = lambda x: np.ascontiguousarray(x, dtype=np.float64)
     i64 = lambda x: np.ascontiguousarray(x, dtype=np.int64)
     kernels().cone_stops(f64(apex), f64(target), f64(radius), f64(points), i64(first), i64(count), float(eps),
-                         *flat, *planes, out)
+                         float(reach), *flat, *planes, out)
     return out
 
 

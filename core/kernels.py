@@ -335,14 +335,15 @@ def triangle_kept_off(e0, e1, e2, tri, k, n0, n1, n2, off, points, first, count,
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def cone_stops(apex, target, radius, points, first, count, eps, node_centre, node_radius, level_start,
+def cone_stops(apex, target, radius, points, first, count, eps, reach, node_centre, node_radius, level_start,
                leaf_centre, leaf_radius, tri, leaf, tri_normal, tri_offset, out):
     """How far from each apex (q, 3) the segments to the samples of its patch (points[first[q]:][:count[q]],
     all within radius (q,) of target (q, 3)) are free of triangles but within eps / 2 of their ends: the
     distance from the apex to the nearest triangle that may meet the cone from the apex tangent to the
     patch's sphere (every segment lies in it) and whose shadow from the apex may hold a sample
     (`triangle_kept_off`), at most to the sphere's near side |target - apex| - radius; 0 where the apex is in
-    the sphere.
+    the sphere, and 0 as soon as a triangle is found nearer than the near side less `reach` (the farthest the
+    samples' clearance proves: no segment's near part could be proven then, whatever the stop).
 
     The triangle tree (core/triangle_tree.py) flattened: level l's node spheres are node_centre, node_radius
     [level_start[l]:level_start[l + 1]], level 0 the leaves (leaf j holds tri[leaf * j:][:leaf]), the last
@@ -368,6 +369,7 @@ def cone_stops(apex, target, radius, points, first, count, eps, node_centre, nod
         # Out to the sphere's near side: inside it the samples' clearance takes over (searching on to its far
         # side proved almost nothing more on the bunny, 0.2% of the rays, for a third more time).
         best = length - radius[q]
+        hopeless = best - reach
         stack_level[0] = levels - 1
         stack_node[0] = 0
         top = 1
@@ -394,6 +396,8 @@ def cone_stops(apex, target, radius, points, first, count, eps, node_centre, nod
                             e0, e1, e2, tri, k, tri_normal[k, 0], tri_normal[k, 1], tri_normal[k, 2], tri_offset[k],
                             points, first[q], count[q], length + radius[q], eps):
                         best = dt
+                if best < hopeless:
+                    break
                 continue
             size = level_start[lv] - level_start[lv - 1]
             a, b = 2 * i, 2 * i + 1
@@ -416,7 +420,7 @@ def cone_stops(apex, target, radius, points, first, count, eps, node_centre, nod
         # A hair less than the nearest triangle's distance, for its rounding: relative to the lengths, and to
         # the coordinates' magnitude (the differences of large coordinates round at their scale).
         scale = max(abs(e0), abs(e1), abs(e2), abs(target[q, 0]), abs(target[q, 1]), abs(target[q, 2]))
-        out[q] = max(0.0, best - 1e-12 * (length + radius[q]) - 1e-14 * scale)
+        out[q] = 0.0 if best < hopeless else max(0.0, best - 1e-12 * (length + radius[q]) - 1e-14 * scale)
 
 
 @njit(inline="always", error_model="numpy")

@@ -326,9 +326,11 @@ def _proven_stops(geometry: ProofGeometry, patches, emitter, patch, eps):
     the cone and whose shadow from the emitter may hold a sample of the patch (but for the segments' last
     eps / 2)."""
     if geometry.compiled:
+        # A stop short of what the clearance can bridge proves nothing: the search gives up there (a patch's
+        # own farthest reach instead of the limit gave up no sooner on the bunny or the floor).
         return compiled.cone_stops(geometry.field, geometry.planes, emitter, patches.centre[patch],
                                    patches.radius[patch], geometry.sorted_points, patches.start[patch],
-                                   patches.size[patch], eps)
+                                   patches.size[patch], eps, geometry.clearance.limit)
     return geometry.field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
 
 

@@ -235,13 +235,24 @@ def test_in_a_convex_room_every_shaft_is_empty(turn):
     assert (lower < 0.5 * near_side[inside]).mean() > 0.5      # where the triangles' own spheres stop short
 
 
-def _one_triangle_stop(tri, apex, point, radius, eps):
+def _one_triangle_stop(tri, apex, point, radius, eps, reach=math.inf):
     from core import compiled
     flat = compiled.flat_tree(TriangleTree.of(np.asarray(tri, dtype=float), np.array([[0, 1, 2]])))
     point = np.asarray(point, dtype=float)[None]
     return compiled.cone_stops(flat, compiled.triangle_planes(flat), np.asarray(apex, dtype=float)[None], point,
                                np.array([radius]), point, np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64),
-                               eps)[0]
+                               eps, reach)[0]
+
+
+@needs_numba
+@pytest.mark.parametrize("reach, expected", [(math.inf, 1.0), (2.5, 1.0), (1.5, 0.0)])
+def test_a_shaft_gives_up_where_the_clearance_could_not_bridge_the_rest(reach, expected):
+    """A floor 1 m below the apex, the patch 3 m below it (near side 2.99 m): the stop is the floor's 1 m,
+    unless the samples' clearance reaches less than the 1.99 m left, where no pair could be proven and the
+    search gives up with 0."""
+    floor = [(-10.0, -10.0, 0.0), (10.0, -10.0, 0.0), (0.0, 10.0, 0.0)]
+    stop = _one_triangle_stop(floor, (0.0, 0.0, 1.0), (0.0, 0.0, -2.0), 0.01, 1e-4, reach)
+    assert stop == pytest.approx(expected, rel=1e-9, abs=1e-12)
 
 
 @needs_numba
