@@ -26,7 +26,7 @@ Cost: the clearance is one traversal of the triangle tree (`core/triangle_tree.p
 lies within its reach above the elevation limit (it grows with the triangles within reach: the reach squared
 on a fine mesh), paid once for all views; the far part a few dozen lookups per block; the near part O(1) per
 pair. Measured (benchmarks/hierarchical.py, bunny 2,000^2): 0.71 rays a measurable pair with the distance
-bound, 0.14 with the exact cones tried on every block, against culling's 1.39; a cone costs about 5-10 us
+bound, 0.14 with the exact cones tried on every block, against culling's 1.39; a cone costs about 2-9 us
 (the kernel), so they pay only against Blender's BVH tree, whose rays cost about 3 us, and only at scale
 (measurability.auto_method). On the floor of rooms (20,000 x 3,000) the shadows took the rays from 22.9 M to
 15.4 M (1.32 a measurable pair): about 6 M probes and 7.4 M for pairs behind walls that no probe proved.
