@@ -331,3 +331,33 @@ def test_proof_geometry_of_other_patches_is_refused(other):
     with pytest.raises(ValueError, match="proof_geometry was made for other patches or kernels"):
         measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, method="hierarchical",
                               kernels=True, proof_geometry=geometry, patches=patches)
+
+
+@needs_numba
+def test_giving_up_proves_the_same_pairs():
+    """The shafts that give up where the clearance could not bridge the rest (stop 0) prove the very pairs the
+    full search proves, on the two blocks from random apexes to every patch; and some do give up."""
+    from core import compiled
+    mesh = TargetMesh.from_arrays(*two_blocks())
+    samples = sample_surface(mesh, 500, seed=5)
+    sensor = preset("desktop-triangulation")
+    patches = measurability.patches_for(samples, "hierarchical")
+    geometry = measurability.ProofGeometry.of(samples, mesh, sensor, patches, kernels=True)
+    rng = np.random.default_rng(5)
+    P = len(patches.radius)
+    block = np.repeat(np.arange(P), 6)
+    apex = patches.centre[block] + patches.normal[block] * rng.uniform(0.05, 0.4, (len(block), 1)) \
+        + rng.normal(scale=0.1, size=(len(block), 3))
+    args = (geometry.field, geometry.planes, apex, patches.centre[block], patches.radius[block],
+            geometry.sorted_points, patches.start[block], patches.size[block], mesh.epsilon)
+    full = compiled.cone_stops(*args)
+    early = compiled.cone_stops(*args, geometry.clearance.limit)
+    assert ((early == 0) & (full > 0)).sum() > 0.05 * len(block)
+    # Every pair (block, sample of its patch), proven with each set of stops.
+    pair_block = np.repeat(np.arange(len(block)), patches.size[block])
+    rows = np.concatenate([patches.order[patches.start[b]:patches.start[b] + patches.size[b]] for b in block])
+    points = samples.points[rows]
+    proven_full = measurability._near_free(geometry.clearance, points, rows, apex[pair_block], full[pair_block])
+    proven_early = measurability._near_free(geometry.clearance, points, rows, apex[pair_block], early[pair_block])
+    assert proven_full.sum() > 0.2 * len(rows)
+    np.testing.assert_array_equal(proven_early, proven_full)
