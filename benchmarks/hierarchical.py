@@ -508,7 +508,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--proof-min-segments", type=int, metavar="K",
                     help="hierarchical: try a block's shaft from K segments that need rays on (1: every shaft, "
-                         "the fewest rays; default measurability.PROOF_MIN_SEGMENTS)")
+                         "the fewest rays; default measurability.proof_min_segments_for(kernels))")
     ap.add_argument("--case-limit", type=float, default=0.0, metavar="SECONDS",
                     help="kill a child after this many seconds of its method (default: no limit)")
     ap.add_argument("--json", metavar="OUT", help="write every result as JSON")
@@ -536,8 +536,15 @@ def main(argv=None):
           + ("takes method=" if hier_ok else "has no `method` parameter: culling = compute(), hierarchical not "
              "available") + ("; it takes mesh= (core/occlusion.py)" if "mesh" in params else ""))
     from core import compiled, measurability
+    # Older commits (worktrees compared in the same session) had one patch size and shaft rule for both.
+    compiled_rule = (getattr(measurability, "PROOF_PATCH_SIZE_COMPILED", measurability.PROOF_PATCH_SIZE),
+                     getattr(measurability, "PROOF_MIN_SEGMENTS_COMPILED", measurability.PROOF_MIN_SEGMENTS))
+    numpy_rule = (measurability.PROOF_PATCH_SIZE, measurability.PROOF_MIN_SEGMENTS)
+    if args.proof_min_segments:
+        compiled_rule, numpy_rule = (compiled_rule[0], args.proof_min_segments), (numpy_rule[0], args.proof_min_segments)
     print(f"pair stage: {compiled.status()[1]} from {measurability.KERNEL_MIN_PAIRS:,} pairs on; hierarchical "
-          f"shafts from {args.proof_min_segments or measurability.PROOF_MIN_SEGMENTS} segments a block")
+          f"patches of about {compiled_rule[0]} samples, shafts from {compiled_rule[1]} segments a block with the "
+          f"kernels ({numpy_rule[0]} and {numpy_rule[1]} in numpy)")
     print(f"parent resident {peak_mb():.0f} MB (a child's ru_maxrss starts there)")
     print("columns: measurable = pairs in the matrix; rays = visibility rays cast; seconds = the method's call; "
           "cpu s = its CPU seconds (process_time); peak MB = the child's ru_maxrss, +MB = the method's rise of it; "

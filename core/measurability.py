@@ -258,15 +258,23 @@ def cull_patches(sensor: Sensor, patches: Patches, o, a, u, margin=None):
 PROOF_PATCH_SIZE = 8
 PROOF_REACH = 4.0
 PROOF_VOXEL = 0.25
-# A block's shaft is tried only for at least this many segments that would need rays (a compiled shaft costs
-# about 8 us on the bunny, 2.5 on the floor of rooms, a ray on Blender's BVH tree about 3 us with its Python
-# call).
+# A block's shaft is tried only for at least this many segments that would need rays (a ray on Blender's BVH
+# tree costs about 3 us with its Python call).
 PROOF_MIN_SEGMENTS = 3
+# With the kernels' exact cones (about 8 us a shaft on the bunny, 2.5 on the floor of rooms, whatever the
+# patch's size) larger patches pay: fewer shafts, each proving more segments, and a clearance reaching further.
+# Bunny 10,000^2 on BVH, 2 threads: 24.4 s and 3.59 M rays at 8 and 3, 18.4 s and 2.51 M at 32 and 3, 18.3 s and
+# 2.15 M at 32 and 2 (20.0 s at 32 and 8); 2,000^2 1.7 s at each, 205 k, 140 k and 118 k rays; the floor of rooms
+# on BVH 33.2 -> 30.4 s from 8 to 32 (throwaway scripts, the same matrices). The distance bound's sphere tracing
+# does not: numpy's proofs at 32 took 8.8 s on the bunny 2,000^2 against 3.2 s at 8.
+PROOF_PATCH_SIZE_COMPILED = 32
+PROOF_MIN_SEGMENTS_COMPILED = 2
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
 HIERARCHICAL_MIN_PAIRS = 10_000_000
 # ... and with the compiled kernels from this many on, where the proofs run on every core (PARALLEL_MIN_PAIRS).
 HIERARCHICAL_MIN_PAIRS_COMPILED = 2_000_000
+# (numpy's patches, the smaller: the kernels' make fewer stops)
 HIERARCHICAL_MAX_PAIRS = PROOF_PATCH_SIZE * occlusion.MAX_BLOCK_STATES
 # Threads: from this many (sample, candidate) pairs on, the views are evaluated in view cells, this many cells
 # a worker (for balance: views differ in cost), on up to MAX_WORKERS threads (numpy and Embree release the GIL,
@@ -412,10 +420,19 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     return "culling"
 
 
-def patches_for(samples: SurfaceSamples, method: str) -> Patches:
-    """The patches `compute` groups the samples into for `method` ("culling" or "hierarchical")."""
-    size = PROOF_PATCH_SIZE if method == "hierarchical" else CULLING_PATCH_SIZE
+def patches_for(samples: SurfaceSamples, method: str, kernels: bool = False) -> Patches:
+    """The patches `compute` groups the samples into for `method` ("culling" or "hierarchical"), with the
+    compiled kernels or without."""
+    if method == "hierarchical":
+        size = PROOF_PATCH_SIZE_COMPILED if kernels else PROOF_PATCH_SIZE
+    else:
+        size = CULLING_PATCH_SIZE
     return build_patches(samples.points, samples.normals, samples.weights, target_size=size)
+
+
+def proof_min_segments_for(kernels: bool) -> int:
+    """The fewest segments needing rays for which the hierarchical method tries a block's shaft."""
+    return PROOF_MIN_SEGMENTS_COMPILED if kernels else PROOF_MIN_SEGMENTS
 
 
 def probes_worthwhile(mesh, patches: Patches) -> bool:
@@ -465,7 +482,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
             block_entries: int = 250_000, chunk_pairs: int = 100_000, check_pairs=None,
             mesh=None, method: str = "culling", workers: int | None = None,
             patches: Patches | None = None, kernels: bool | None = None,
-            proof_min_segments: int = PROOF_MIN_SEGMENTS,
+            proof_min_segments: int | None = None,
             proof_geometry: "ProofGeometry | None" = None) -> SparseBoolMatrix:
     """Measurability matrix of `candidates` (columns) over `samples` (rows).
 
@@ -486,12 +503,12 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     method : "culling", or "hierarchical" (needs `mesh`): (emitter, patch) blocks are also proven visible
         without rays where their shaft is empty (core/visibility_proofs.py); "auto": `auto_method`'s choice
     workers : threads, each evaluating view cells in turn (`compute_parallel`); None: `workers_for`'s choice
-    patches : the samples' `patches_for(samples, method)`, when the caller has them (compute_parallel's cells
-        share one build)
+    patches : the samples' `patches_for(samples, method, kernels)`, when the caller has them
+        (compute_parallel's cells share one build)
     kernels : expand and test the pairs in core/compiled.py's kernels (the same pairs); None: where numba is
         installed, from KERNEL_MIN_PAIRS pairs on
     proof_min_segments : the hierarchical method tries a block's shaft for at least this many segments that
-        would need rays (1: every block's, the fewest rays)
+        would need rays (1: every block's, the fewest rays); None: `proof_min_segments_for(kernels)`
     proof_geometry : the hierarchical method's `ProofGeometry.of(samples, mesh, sensor, patches, kernels)`,
         when the caller has it (compute_parallel's cells share one)
     """
@@ -508,7 +525,9 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     if method == "hierarchical" and mesh is None:
         raise ValueError("the hierarchical method needs the mesh the caster casts against")
     if patches is None:
-        patches = patches_for(samples, method)
+        patches = patches_for(samples, method, kernels)
+    if proof_min_segments is None:
+        proof_min_segments = proof_min_segments_for(kernels)
     if workers is None:
         workers = workers_for(getattr(caster, "thread_safe", False), s, v, method,
                               getattr(caster, "holds_gil", False))
@@ -724,11 +743,11 @@ def compute_parallel(samples: SurfaceSamples, candidates: Candidates, sensor: Se
     # What every cell would build alike, built once: the patches (if the caller has none), the hierarchical
     # proofs' geometry, and the mesh's planes and regions (cached on the mesh) before the threads would race to
     # make them.
-    if kwargs.get("patches") is None:
-        kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"))
-    mesh = kwargs.get("mesh")
     if kwargs.get("kernels") is None:                  # as compute decides it, for all cells alike
         kwargs["kernels"] = kernels_for(len(samples.points), v)
+    if kwargs.get("patches") is None:
+        kwargs["patches"] = patches_for(samples, kwargs.get("method", "culling"), kwargs["kernels"])
+    mesh = kwargs.get("mesh")
     proof_seconds = 0.0
     if kwargs.get("method") == "hierarchical" and kwargs.get("proof_geometry") is None:
         t = time.perf_counter()

@@ -319,7 +319,7 @@ def test_proof_geometry_of_other_patches_is_refused(other):
     sensor = preset("desktop-triangulation")
     cands = generate("view-sphere", mesh, sensor, 6, seed=1)
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    patches = measurability.patches_for(samples, "hierarchical")
+    patches = measurability.patches_for(samples, "hierarchical", kernels=True)
     if other == "patching":
         # The same patches with their samples in another order: the same count, other samples in each.
         mixed = measurability.Patches(patches.order[::-1].copy(), patches.start, patches.size, patches.centre,
@@ -339,9 +339,9 @@ def test_giving_up_proves_the_same_pairs():
     full search proves, on the two blocks from random apexes to every patch; and some do give up."""
     from core import compiled
     mesh = TargetMesh.from_arrays(*two_blocks())
-    samples = sample_surface(mesh, 500, seed=5)
+    samples = sample_surface(mesh, 2000, seed=5)
     sensor = preset("desktop-triangulation")
-    patches = measurability.patches_for(samples, "hierarchical")
+    patches = measurability.patches_for(samples, "hierarchical", kernels=True)
     geometry = measurability.ProofGeometry.of(samples, mesh, sensor, patches, kernels=True)
     rng = np.random.default_rng(5)
     P = len(patches.radius)
@@ -352,7 +352,7 @@ def test_giving_up_proves_the_same_pairs():
             geometry.sorted_points, patches.start[block], patches.size[block], mesh.epsilon)
     full = compiled.cone_stops(*args)
     early = compiled.cone_stops(*args, geometry.clearance.limit)
-    assert ((early == 0) & (full > 0)).sum() > 0.05 * len(block)
+    assert ((early == 0) & (full > 0)).sum() >= 10
     # Every pair (block, sample of its patch), proven with each set of stops.
     pair_block = np.repeat(np.arange(len(block)), patches.size[block])
     rows = np.concatenate([patches.order[patches.start[b]:patches.start[b] + patches.size[b]] for b in block])
