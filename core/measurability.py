@@ -401,15 +401,15 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     (None: `kernels_for`'s choice).
 
     The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 2-9 us a
-    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.43 a measurable pair against
-    culling's 1.39; the floor of rooms 20,000 x 3,000: 1.32 against occlusion's 2.02 on BVH). Only Blender's
+    block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.25 a measurable pair against
+    culling's 1.39; the floor of rooms 20,000 x 3,000: 1.25 against occlusion's 2.02 on BVH). Only Blender's
     BVH tree, one Python call a ray (about 3 us), makes that pay, and only at scale: with the kernels from
-    HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (bunny 1,000^2 0.60 s against culling's
-    0.41 s, 1,400^2 0.92 against 0.87 s, one thread each; 2,000^2 1.77 s on 2 threads against 2.25 s on one;
-    10,000^2 20.2 s against culling's 48.4 s at the previous stop; the floor 39.9 s against occlusion's
-    44.9 s in the same hour, 26.4 s since the shafts give up early); in numpy from HIERARCHICAL_MIN_PAIRS on. On Embree (0.2-0.4 us a ray) culling is faster at every
-    size measured. Above HIERARCHICAL_MAX_PAIRS its per (position, patch of 8) stops would outgrow
-    occlusion.MAX_BLOCK_STATES.
+    HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (one thread each: bunny 1,000^2 0.71 s
+    against culling's 0.52 s, 1,400^2 1.19 against 0.93 s; 2,000^2 1.69 s on 2 threads against
+    straightforward's 2.39 s and culling's 2.02 s on one; 10,000^2 18.4 s against culling's 48.4 s at an
+    earlier stop; the floor 29.1 s against occlusion's 40.2 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On
+    Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per
+    (position, patch) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
     if kernels is None:
