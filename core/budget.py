@@ -107,8 +107,10 @@ LOOP_PAIR_BYTES = 8          # the pairs found so far: a row and a column, int32
 # and split_patches make).
 BLOCK_STATE_PATCH_SHARE = 1 / 8
 BLOCK_STATE_OCTANT_SHARE = 1 / 2
-# ... and the occluders' boundary rasters, at most MAX_RASTERS of RASTER_CELLS^2 float32.
+# ... and the occluders' boundary rasters, at most MAX_RASTERS of RASTER_CELLS^2 float32; and the probes'
+# discs, an int32 triangle and a float32 radius per (position, patch) while they fit MAX_DISC_STATES.
 RASTER_BYTES = 4 * occlusion.MAX_RASTERS * occlusion.RASTER_CELLS ** 2
+DISC_BYTES = 8
 # The hierarchical proofs (measurability.auto_method picks them on the BVH tree at scale): the distance bound,
 # the triangle tree and each sample's clearance with their temporaries, measured 200-270 MB above culling on
 # the bunny at 2,000^2 to 10,000^2 (benchmarks/hierarchical.py's +MB); and a float32 stop per (position,
@@ -262,8 +264,10 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
 
     kept = kept_samples + kept_views + PATCH_BYTES * s
     measure_method = measurability.auto_method(shape.caster, s, v, with_mesh=True)
-    states = min(BLOCK_STATE_PATCH_SHARE * v * s, occlusion.MAX_BLOCK_STATES) \
+    blocks = BLOCK_STATE_PATCH_SHARE * v * s
+    states = min(blocks, occlusion.MAX_BLOCK_STATES) \
         + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES) + RASTER_BYTES
+    states += DISC_BYTES * min(blocks, occlusion.MAX_DISC_STATES)
     if measure_method == "hierarchical":
         states += HIERARCHICAL_BYTES + HIERARCHICAL_BLOCK_SHARE * v * s
     loops = measurability.workers_for(shape.thread_safe, s, v, measure_method, shape.holds_gil) \

@@ -11,6 +11,14 @@ def row_norms(x) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
 
+def rounded_down_f32(x) -> np.ndarray:
+    """(k,) float32 values no larger than the float64 x (k,): a bound rounded up could claim a hair too much."""
+    out = np.asarray(x).astype(np.float32)
+    high = out.astype(np.float64) > x
+    out[high] = np.nextafter(out[high], np.float32(-np.inf))
+    return out
+
+
 def row_cross(x, y) -> np.ndarray:
     """(..., 3) cross products of the last axes of x, y (k, 3) or (3,) (np.cross's generality costs several
     times more)."""

@@ -215,6 +215,57 @@ def regions_fit(x, region, need, edge_start, edges, raster_of, meta, shape, data
         out[i] = fits
 
 
+@njit(nogil=True, cache=True, error_model="numpy")
+def region_margins(x, region, edge_start, edges, out):
+    """occlusion.region_margin: out[i] = the distance from x[i] (k, 3) to the nearest boundary edge (e, 2, 3)
+    of its region[i] (inf for none)."""
+    for i in range(len(x)):
+        r = region[i]
+        best = np.inf
+        for e in range(edge_start[r], edge_start[r + 1]):
+            a0, a1, a2 = edges[e, 0, 0], edges[e, 0, 1], edges[e, 0, 2]
+            d0, d1, d2 = edges[e, 1, 0] - a0, edges[e, 1, 1] - a1, edges[e, 1, 2] - a2
+            w0, w1, w2 = x[i, 0] - a0, x[i, 1] - a1, x[i, 2] - a2
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            t = (w0 * d0 + w1 * d1 + w2 * d2) / dd if dd > 0 else 0.0
+            t = 0.0 if not t > 0.0 else (1.0 if t > 1.0 else t)
+            o0, o1, o2 = w0 - t * d0, w1 - t * d1, w2 - t * d2
+            dist = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+            if dist < best:
+                best = dist
+        out[i] = best
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def pairs_behind(pos, q, points, positions, patch_centre, disc_face, disc_radius, normal, offset, eps, out):
+    """occlusion.BlockProofs.pairs_behind: out[i] = the segment from positions[pos[i]] to points[i] (k, 3) of
+    block (pos[i], q[i]) crosses the plane of the block's disc (its triangle disc_face[pos, q] >= 0, -1 for
+    none; centred where the axis to patch_centre[q] crosses the plane, occlusion.disc_centres) inside the
+    disc, the sample more than 1.01 eps beyond the plane."""
+    for i in range(len(pos)):
+        f = disc_face[pos[i], q[i]]
+        out[i] = False
+        if f < 0:
+            continue
+        n0, n1, n2 = normal[f, 0], normal[f, 1], normal[f, 2]
+        o0, o1, o2 = positions[pos[i], 0], positions[pos[i], 1], positions[pos[i], 2]
+        p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
+        so = n0 * o0 + n1 * o1 + n2 * o2 - offset[f]
+        sp = n0 * p0 + n1 * p1 + n2 * p2 - offset[f]
+        if not ((so > 0 and sp < -1.01 * eps) or (so < 0 and sp > 1.01 * eps)):
+            continue
+        a0, a1, a2 = patch_centre[q[i], 0] - o0, patch_centre[q[i], 1] - o1, patch_centre[q[i], 2] - o2
+        length = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        u0, u1, u2 = a0 / length, a1 / length, a2 / length
+        towards = n0 * u0 + n1 * u1 + n2 * u2
+        tc = -so / towards if towards != 0 else 0.0
+        t = so / (so - sp)
+        w0 = o0 + t * (p0 - o0) - (o0 + tc * u0)
+        w1 = o1 + t * (p1 - o1) - (o1 + tc * u1)
+        w2 = o2 + t * (p2 - o2) - (o2 + tc * u2)
+        out[i] = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) <= np.float64(disc_radius[pos[i], q[i]])
+
+
 @njit(inline="always", error_model="numpy")
 def point_triangle_distance(p0, p1, p2, tri, k):
     """The distance from the point (p0, p1, p2) to triangle tri[k] (3, 3): geometry.point_triangle_distance's

@@ -54,7 +54,7 @@ import numpy as np
 
 from .candidates import Candidates
 from .errors import PlanCancelled
-from .geometry import row_cross, row_norms
+from .geometry import rounded_down_f32, row_cross, row_norms
 from . import compiled, occlusion, visibility_proofs
 from .distance_field import DistanceBound
 from .raycast import cores, segments_free
@@ -342,14 +342,6 @@ def _proven_stops(geometry: ProofGeometry, patches, emitter, patch, eps):
     return geometry.field.cone_free(emitter, patches.centre[patch], patches.radius[patch])
 
 
-def _rounded_down(stop):
-    """(k,) float32 stops no larger than the float64 `stop` (k,): a stop rounded up could claim a hair too much."""
-    out = stop.astype(np.float32)
-    high = out.astype(np.float64) > stop
-    out[high] = np.nextafter(out[high], np.float32(0))
-    return out
-
-
 def _near_free(clearance, points, rows, emitter, stop):
     """(k,) bool: pairs whose block's far part is proven (stop > 0) and whose near part the samples' local
     clearance proves free."""
@@ -550,8 +542,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     block = max(1, block_entries // max(P, 1))
     stats = dict(method=method, kernels="numba" if kernels else "numpy", samples=s, candidates=v, patches=P,
                  pairs_total=s * v, pairs_after_culling=0, pairs_after_tests=0, rays_cast=0, pairs_measurable=0,
-                 probes_cast=0, blocks_hidden=0, pairs_hidden=0, seconds_culling=0.0, seconds_occlusion=0.0,
-                 seconds_tests=0.0, seconds_visibility=0.0)
+                 probes_cast=0, blocks_hidden=0, pairs_hidden=0, pairs_behind_discs=0, seconds_culling=0.0,
+                 seconds_occlusion=0.0, seconds_tests=0.0, seconds_visibility=0.0)
     rows_out, cols_out = [], []
     found = 0
     sorted_samples = (p[patches.order], n[patches.order]) if kernels else None
@@ -616,6 +608,19 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                 view, row, block_of, pv, ov, av, uv = _tested_pairs(
                     sensor, margin, stats, p, n, o, a, u, patches, vi, pi, sizes, first, last, split, prover,
                     position_id)
+            if prover is not None and len(view):
+                # Pairs whose laser segment meets the wall beside their block's probe (its disc) need no ray.
+                t_discs = time.perf_counter()
+                behind = prover.pairs_behind(position_id[view], pi[block_of], pv)
+                if behind.any():
+                    keep = ~behind
+                    view, row, block_of, pv, ov = view[keep], row[keep], block_of[keep], pv[keep], ov[keep]
+                    if av is not None:
+                        av, uv = av[keep], uv[keep]
+                    stats["pairs_behind_discs"] += int(behind.sum())
+                    stats["pairs_after_tests"] += int(behind.sum())
+                t += time.perf_counter() - t_discs             # the occlusion's time, not the tests'
+                stats["seconds_occlusion"] += time.perf_counter() - t_discs
             proven = None
             if proofs:
                 t_proofs = time.perf_counter()
@@ -630,7 +635,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     key, count = np.unique(seg_pos * P + sample_patch[seg_row], return_counts=True)
                     laser_stop[key // P, key % P] = 0.0
                     key = key[count >= proof_min_segments]
-                    laser_stop[key // P, key % P] = _rounded_down(
+                    laser_stop[key // P, key % P] = rounded_down_f32(
                         _proven_stops(proof_geometry, patches, positions[key // P], key % P, eps))
                     stats["blocks_tried"] += len(key)
                 proven = _near_free(clearance, pv, row, ov, laser_stop[pos, pi[block_of]].astype(np.float64))

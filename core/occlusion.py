@@ -33,7 +33,11 @@ proof: `BlockProofs`), and per probe its region's distance to the boundary:
 read from the region's raster of that distance where the answer is clear by
 more than half a cell (`region_fits`), else measured to every boundary edge.
 Blocks not proven are left to the per-pair rays, so the matrix is the per-pair
-definition's.
+definition's, but for the pairs a block's disc proves (`BlockProofs`): where the
+probe hit a triangle without a proof (the shaft too wide there, a doorway near),
+the disc on its plane around the probe's crossing that lies inside the region
+blocks each of the block's segments that crosses the plane inside it, more than
+epsilon before its sample; such a pair costs a few multiplications, no ray.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import compiled
-from .geometry import point_segment_distance
+from .geometry import point_segment_distance, rounded_down_f32, row_cross, row_norms
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,7 @@ class Occluders:
     edge_start : (r + 1,) int64, each region's run of `edges`
     edges : (e, 2, 3) float64, the regions' boundary edges: the pieces of the triangles' edges that no
         coplanar triangle on the other side shares
+    corners : (m, 3, 3) float64, each triangle's vertices (for the probes' discs: is a crossing on its hit)
     """
 
     normal: np.ndarray
@@ -66,6 +71,7 @@ class Occluders:
     region: np.ndarray
     edge_start: np.ndarray
     edges: np.ndarray
+    corners: np.ndarray
     # Rasters of the distance to the boundary, made on a region's first probes (`margin_raster`).
     rasters: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -95,7 +101,8 @@ class Occluders:
         ends = np.concatenate([p1, tri[:, [1, 2, 0]].reshape(-1, 3)])
         order = np.argsort(owner, kind="stable")
         edge_start = np.searchsorted(owner[order], np.arange(int(region.max(initial=-1)) + 2))
-        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1))
+        return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1),
+                   mesh.vertices[f])
 
 
 def plane_groups(mesh):
@@ -265,11 +272,42 @@ def _components(n, a, b):
     return np.unique(label, return_inverse=True)[1].reshape(-1)
 
 
-def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000):
+def disc_centres(origin, target, normal, offset):
+    """((k, 3), (k,) bool): where each axis from origin (k, 3) towards target (k, 3) crosses the plane
+    normal . x = offset (normal (k, 3) unit, offset (k,)), in float64 from the plane, and whether it does
+    (the axis not parallel to it)."""
+    axis = target - origin
+    unit = axis / row_norms(axis)[:, None]
+    towards = np.einsum("ij,ij->i", normal, unit)
+    ok = towards != 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -(np.einsum("ij,ij->i", normal, origin) - offset) / towards
+    return origin + np.where(ok, t, 0.0)[:, None] * unit, ok
+
+
+def on_triangle(corners, normal, x, margin):
+    """(n,) bool: x (n, 3), on the planes of triangles `corners` (n, 3, 3) with unit normals `normal` (n, 3)
+    ((b - a) x (c - a) over its length), lies inside its triangle by at least `margin` from each edge's line."""
+    out = np.ones(len(x), dtype=bool)
+    for i in range(3):
+        a, b = corners[:, i], corners[:, (i + 1) % 3]
+        edge = b - a
+        # The signed distance from x to the edge's line, in the plane: positive on the triangle's side.
+        side = np.einsum("ij,ij->i", row_cross(edge, x - a), normal) / row_norms(edge)
+        out &= side >= margin
+    return out
+
+
+def region_margin(occluders: Occluders, x, face, chunk: int = 1_000_000, kernels: bool = False):
     """(n,) the distance from points x (n, 3), each on its triangle `face` (n,), to the nearest boundary edge
     of that triangle's region (inf for a region without one: a closed plane). In chunks of about `chunk`
-    (point, edge) entries; O(n + entries)."""
+    (point, edge) entries; O(n + entries). `kernels`: by core/kernels.py's region_margins (the same answers)."""
     region = occluders.region[face]
+    if kernels:
+        out = np.empty(len(x))
+        compiled.kernels().region_margins(np.ascontiguousarray(x, dtype=np.float64), region, occluders.edge_start,
+                                          occluders.edges, out)
+        return out
     lo, hi = occluders.edge_start[region], occluders.edge_start[region + 1]
     count = hi - lo
     total = np.cumsum(count)
@@ -426,26 +464,26 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     Returns
     -------
     hidden : (n,) bool
-    blocked : (n,) bool, the probe hit something before the patch's centre (hidden or not: it suggests
-        occlusion, which smaller patches may prove)
+    hit : (n,) int64, the triangle the probe hit before the patch's centre, -1 for none (hidden or not, a hit
+        suggests occlusion, which smaller patches or its plane's disc (`BlockProofs`) may prove)
     """
     axis = centre - origin
     length = np.linalg.norm(axis, axis=1)
     out = np.zeros(len(origin), dtype=bool)
-    blocked = np.zeros(len(origin), dtype=bool)
+    hit_face = np.full(len(origin), -1, dtype=np.int64)
     todo = length > cell_radius + radius
     if not todo.any():
-        return out, blocked
+        return out, hit_face
     idx = np.flatnonzero(todo)
     unit = axis[idx] / length[idx, None]
     dist, face = caster.first_hit(origin[idx], unit, length[idx])
     hit = face >= 0
-    blocked[idx[hit]] = True
+    hit_face[idx[hit]] = face[hit]
     idx, dist, face, unit = idx[hit], dist[hit], face[hit], unit[hit]
     if kernels:
         out[idx] = _hit_proofs(occluders, origin[idx], cell_radius[idx], centre[idx], radius[idx], length[idx],
                                unit, face, eps)
-        return out, blocked
+        return out, hit_face
     n, d = occluders.normal[face], occluders.offset[face]
     s1 = np.einsum("ij,ij->i", n, origin[idx]) - d
     s2 = np.einsum("ij,ij->i", n, centre[idx]) - d
@@ -468,7 +506,7 @@ def hidden_blocks(occluders: Occluders, caster, origin, cell_radius, centre, rad
     # rounding of the hit or the plane lets a segment pass at the region's very edge.
     need = shaft[maybe] / cos_t[maybe] + 0.01 * eps
     out[idx[maybe]] = region_fits(occluders, crossing, face[maybe], need)
-    return out, blocked
+    return out, hit_face
 
 
 @dataclass(frozen=True)
@@ -496,6 +534,9 @@ PROBE_SAVES = 2
 # Blocks are probed only while positions x patches int8 states stay within this, and the octants only while
 # positions x octants do.
 MAX_BLOCK_STATES = 64_000_000
+# The probes' discs (BlockProofs.pairs_behind) are kept only while positions x patches stay within this (a
+# triangle and a radius, 8 bytes, each).
+MAX_DISC_STATES = 16_000_000
 
 
 class BlockProofs:
@@ -507,6 +548,14 @@ class BlockProofs:
     and proof. What is still unknown below that is left to the per-pair rays, never assumed.
 
     States of a block: 0 not probed, 1 proven hidden, 2 not proven, 3 not proven, sub-patches probed.
+
+    A block whose probe hit a triangle without a proof keeps a disc on that triangle's plane: centred where
+    the probe's axis crosses it (`disc_centres`, made again from the block when needed), its radius the
+    region's distance to its boundary there less 1% of eps (float32, rounded down), kept only where the centre
+    lies on the hit triangle. The disc holds a point of the region and meets none of its boundary, so it lies
+    inside the region; a segment of the block that crosses the plane inside it, more than eps before its
+    sample, is blocked (`pairs_behind`): the pairs of a patch seen through a doorway whose segments meet the
+    wall beside it cost no ray, and such a block is not split.
 
     Parameters
     ----------
@@ -524,11 +573,59 @@ class BlockProofs:
             else None
         self.probes = self.blocks_hidden = self.sub_probes = self.sub_blocks_hidden = self.samples_behind = 0
         self.active = True
+        # Each block's disc: its triangle (-1: none) and radius.
+        fit = len(positions) * len(patches.start) <= MAX_DISC_STATES
+        self.disc_face = np.full(self.state.shape, -1, dtype=np.int32) if fit else None
+        self.disc_radius = np.zeros(self.state.shape, dtype=np.float32) if fit else None
 
     def _probe(self, bp, centre, radius):
-        hidden, blocked = hidden_blocks(self.occluders, self.caster, self.positions[bp],
-                                        np.full(len(bp), self.cell_radius), centre, radius, self.eps, self.kernels)
-        return hidden, blocked
+        return hidden_blocks(self.occluders, self.caster, self.positions[bp], np.full(len(bp), self.cell_radius),
+                             centre, radius, self.eps, self.kernels)
+
+    def _keep_discs(self, bp, bq, face):
+        """The discs of blocks (bp, bq) (k,) whose probes hit `face` (k,) without a proof."""
+        if self.disc_face is None:
+            return
+        normal = self.occluders.normal[face]
+        centre, ok = disc_centres(self.positions[bp], self.patches.centre[bq], normal, self.occluders.offset[face])
+        # The hit may be float32, so the crossing is kept only where it lies on the triangle by 1% of eps (a
+        # grazing probe's crossing can lie well off its hit, beyond the region's boundary, where the distance
+        # to the boundary would prove nothing).
+        ok[ok] = on_triangle(self.occluders.corners[face[ok]], normal[ok], centre[ok], 0.01 * self.eps)
+        radius = region_margin(self.occluders, centre[ok], face[ok], kernels=self.kernels) - 0.01 * self.eps
+        keep = np.flatnonzero(ok)[radius > 0]
+        self.disc_face[bp[keep], bq[keep]] = face[keep]
+        self.disc_radius[bp[keep], bq[keep]] = rounded_down_f32(radius[radius > 0])
+
+    def pairs_behind(self, pos, q, points):
+        """(n,) bool: the segment from position pos[i] to points[i], a sample of patch q[i], crosses the plane of
+        its block's disc inside the disc, more than eps before the sample (so it is blocked)."""
+        out = np.zeros(len(pos), dtype=bool)
+        if self.disc_face is None:
+            return out
+        if self.kernels:
+            compiled.kernels().pairs_behind(
+                np.ascontiguousarray(pos, dtype=np.int64), np.ascontiguousarray(q, dtype=np.int64),
+                np.ascontiguousarray(points, dtype=np.float64), self.positions, self.patches.centre,
+                self.disc_face, self.disc_radius, self.occluders.normal, self.occluders.offset, float(self.eps), out)
+            return out
+        face = self.disc_face[pos, q]
+        i = np.flatnonzero(face >= 0)
+        if not len(i):
+            return out
+        face = face[i]
+        normal, offset = self.occluders.normal[face], self.occluders.offset[face]
+        o, p = self.positions[pos[i]], points[i]
+        centre, _ = disc_centres(o, self.patches.centre[q[i]], normal, offset)
+        so = np.einsum("ij,ij->i", normal, o) - offset
+        sp = np.einsum("ij,ij->i", normal, p) - offset
+        # On either side, the sample more than eps (and 1%) from the plane: the crossing lies at least that far
+        # before it along the segment, so its hit is not the contract's free one.
+        apart = ((so > 0) & (sp < -1.01 * self.eps)) | ((so < 0) & (sp > 1.01 * self.eps))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = o + (so / (so - sp))[:, None] * (p - o)
+        out[i] = apart & (row_norms(x - centre) <= self.disc_radius[pos[i], q[i]].astype(np.float64))
+        return out
 
     def hidden(self, pos, q):
         """(n,) bool: block (pos[i], q[i]) proven hidden; probes the blocks not probed yet (and, where a
@@ -539,8 +636,14 @@ class BlockProofs:
         if fresh.any():
             key = np.unique(pos[fresh] * len(self.patches.start) + q[fresh])
             bp, bq = np.divmod(key, len(self.patches.start))
-            hidden, blocked = self._probe(bp, self.patches.centre[bq], self.patches.radius[bq])
-            split = blocked & ~hidden & (self.sub is not None)
+            hidden, face = self._probe(bp, self.patches.centre[bq], self.patches.radius[bq])
+            unproven = (face >= 0) & ~hidden
+            self._keep_discs(bp[unproven], bq[unproven], face[unproven])
+            # A block with a disc is not split: the disc proves most of its hidden pairs without the octants'
+            # probes (floor of rooms 20,000 x 3,000: 3.29 M octant probes -> 267, 21.7 M rays -> 19.9 M).
+            split = unproven & (self.sub is not None)
+            if self.disc_face is not None:
+                split &= self.disc_face[bp, bq] < 0
             self.state[bp, bq] = np.where(hidden, 1, np.where(split, 3, 2))
             self.probes += len(key)
             self.blocks_hidden += int(hidden.sum())

@@ -17,7 +17,7 @@ from core.sensors import preset
 from helpers import box, merge
 from optional_packages import KERNELS, needs_embree, needs_numba
 from reference import moller_trumbore_first_hit, reference_matrix
-from test_measurability_reference import brick_wall_rooms, tls_case, two_blocks
+from test_measurability_reference import brick_wall_rooms, probed_blocks, tls_case, two_blocks
 
 
 def pairs_near_every_limit(sensor, k, seed):
@@ -98,10 +98,15 @@ def test_the_matrix_and_its_work_are_the_same_both_ways(sensor_name, method):
         assert runs[0].stats[key] == runs[1].stats[key], key
 
 
+@pytest.mark.parametrize("discs", [False, True])
 @pytest.mark.parametrize("kernels", KERNELS)
-def test_split_blocks_drop_their_hidden_octants_before_the_tests(kernels):
+def test_split_blocks_drop_their_hidden_octants_before_the_tests(kernels, discs, monkeypatch):
     """A TLS in rooms of brick walls: octants proven hidden are dropped before the pair tests by either path,
-    counted as hidden, and the matrix is the reference's."""
+    counted as hidden, and the matrix is the reference's. With the probes' discs (where their slots fit) the
+    blocks that keep one are not split, and their pairs behind the disc are dropped after the tests instead,
+    by either path alike."""
+    if not discs:
+        monkeypatch.setattr("core.occlusion.MAX_DISC_STATES", 0)
     mesh = brick_wall_rooms()
     sensor, samples, caster, cands = tls_case(mesh, n_samples=800, n_cands=20)
     m = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, kernels=kernels,
@@ -109,11 +114,15 @@ def test_split_blocks_drop_their_hidden_octants_before_the_tests(kernels):
     expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
                                 sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
     assert (m.to_dense() != expected).sum() == 0
-    assert m.stats["sub_blocks_hidden"] > 10 and m.stats["pairs_hidden"] > 0
+    assert m.stats["pairs_hidden"] > 0
+    if discs:
+        assert m.stats["pairs_behind_discs"] > 1000
+    else:
+        assert m.stats["sub_blocks_hidden"] > 10 and m.stats["pairs_behind_discs"] == 0
     if kernels:
         numpy_run = measurability.compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh, kernels=False,
                                           chunk_pairs=997)
-        for key in ("pairs_hidden", "pairs_after_tests", "rays_cast"):
+        for key in ("pairs_hidden", "pairs_behind_discs", "pairs_after_tests", "rays_cast"):
             assert m.stats[key] == numpy_run.stats[key], key
 
 
@@ -149,6 +158,29 @@ def test_the_probes_prove_the_same_blocks_hidden_both_ways():
         assert hidden.sum() > 0.2 * len(pos) and (blocked & ~hidden).any()
         np.testing.assert_array_equal(hidden_k, hidden)
         np.testing.assert_array_equal(blocked_k, blocked)
+
+
+@needs_numba
+def test_the_probes_discs_are_the_same_both_ways():
+    """The discs' radii (occlusion.region_margin by the kernels) and their pairs behind
+    (BlockProofs.pairs_behind by the kernels) are numpy's, from every tripod cell of the brick-wall rooms to
+    every patch, each sample of the blocks that kept a disc."""
+    from core import occlusion
+    mesh = brick_wall_rooms()
+    numpy_proofs, _, _ = probed_blocks(mesh, kernels=False)
+    proofs, samples, (pos, q, row) = probed_blocks(mesh, kernels=True)
+    np.testing.assert_array_equal(proofs.disc_face, numpy_proofs.disc_face)
+    np.testing.assert_array_equal(proofs.disc_radius, numpy_proofs.disc_radius)
+    cell, patch = np.nonzero(proofs.disc_face >= 0)
+    face = proofs.disc_face[cell, patch].astype(np.int64)
+    centre, _ = occlusion.disc_centres(proofs.positions[cell], proofs.patches.centre[patch],
+                                       mesh.occluders.normal[face], mesh.occluders.offset[face])
+    np.testing.assert_array_equal(occlusion.region_margin(mesh.occluders, centre, face, kernels=True),
+                                  occlusion.region_margin(mesh.occluders, centre, face))
+    behind = proofs.pairs_behind(pos, q, samples.points[row])
+    proofs.kernels = False                            # the same discs through numpy's pairs_behind
+    np.testing.assert_array_equal(proofs.pairs_behind(pos, q, samples.points[row]), behind)
+    assert behind.sum() > 2000
 
 
 @needs_numba

@@ -230,7 +230,9 @@ def test_a_wall_of_bricks_meeting_at_t_junctions_is_one_occluder():
 
 def test_blocks_not_proven_hidden_are_split_and_their_octants_proven(monkeypatch):
     """Figure 4's recursion: where a block's probe is blocked but its shaft is too wide for a proof, the
-    patch's octants are probed; the matrix stays the per-pair one, with fewer rays than without the split."""
+    patch's octants are probed; the matrix stays the per-pair one, with fewer rays than without the split.
+    (Without the probes' discs, which take the split's place where their slots fit.)"""
+    monkeypatch.setattr(occlusion, "MAX_DISC_STATES", 0)
     mesh = brick_wall_rooms()
     sensor, samples, caster, cands = tls_case(mesh)
     split = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
@@ -242,6 +244,64 @@ def test_blocks_not_proven_hidden_are_split_and_their_octants_proven(monkeypatch
     assert split.stats["sub_blocks_hidden"] > 100
     assert split.stats["pairs_hidden"] > whole.stats["pairs_hidden"]
     assert split.stats["rays_cast"] < whole.stats["rays_cast"]       # probes included
+
+
+def test_the_probes_discs_prove_pairs_behind_the_wall_beside_a_doorway(monkeypatch):
+    """A block seen partly through a doorway keeps its probe's disc on the wall: its pairs whose segments
+    cross the wall inside the disc are dropped without rays. The matrix stays the per-pair one (the
+    reference's), with fewer rays than the split octants' probes and per-pair rays cost."""
+    mesh = brick_wall_rooms()
+    sensor, samples, caster, cands = tls_case(mesh)
+    with_discs = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    monkeypatch.setattr(occlusion, "MAX_DISC_STATES", 0)
+    without = compute(samples, cands, sensor, caster, mesh.epsilon, mesh=mesh)
+    expected = reference_matrix(samples.points, samples.normals, cands.position, cands.direction, cands.up,
+                                sensor.to_json(), moller_trumbore_first_hit(mesh.vertices, mesh.faces), mesh.epsilon)
+    assert (with_discs.to_dense() != expected).sum() == 0
+    assert (without.to_dense() != expected).sum() == 0
+    assert with_discs.stats["pairs_behind_discs"] > 0.1 * with_discs.stats["pairs_after_tests"]
+    assert without.stats["pairs_behind_discs"] == 0
+    assert with_discs.stats["rays_cast"] < without.stats["rays_cast"]       # probes included
+
+
+def probed_blocks(mesh, n_samples=2000, n_cands=40, kernels=False):
+    """(BlockProofs with every (tripod cell, patch) block of `mesh` probed, and each sample of the blocks that
+    kept a disc: (position, patch, row) (k,) each)."""
+    sensor, samples, caster, cands = tls_case(mesh, n_samples=n_samples, n_cands=n_cands)
+    patches = measurability.build_patches(samples.points, samples.normals, samples.weights)
+    positions = np.unique(cands.position, axis=0)
+    proofs = occlusion.BlockProofs(mesh.occluders, caster, positions, 0.0, patches, None, mesh.epsilon, kernels)
+    pos, q = (x.reshape(-1) for x in np.meshgrid(np.arange(len(positions)), np.arange(len(patches.start)),
+                                                 indexing="ij"))
+    proofs.hidden(pos, q)
+    with_disc = proofs.disc_face[pos, q] >= 0
+    pos, q = pos[with_disc], q[with_disc]
+    size = patches.size[q]
+    at = np.repeat(patches.start[q], size) + np.arange(int(size.sum())) - np.repeat(np.cumsum(size) - size, size)
+    return proofs, samples, (np.repeat(pos, size), np.repeat(q, size), patches.order[at])
+
+
+def test_every_pair_behind_a_probes_disc_is_blocked():
+    """Every pair a probe's disc proves blocked is blocked for the numpy caster's own rays: each sample of
+    every (tripod cell, patch) block of the brick-wall rooms that kept a disc; and many are proven."""
+    mesh = brick_wall_rooms()
+    proofs, samples, (pos, q, row) = probed_blocks(mesh)
+    behind = proofs.pairs_behind(pos, q, samples.points[row])
+    free = segments_free(NumpyRayCaster(mesh.vertices, mesh.faces), proofs.positions[pos], samples.points[row],
+                         mesh.epsilon)
+    assert behind.sum() > 2000 and behind.sum() > 0.5 * (~free).sum()
+    assert not (behind & free).any()
+
+
+def test_a_disc_is_kept_only_where_its_crossing_lies_on_the_hit_triangle():
+    """occlusion.on_triangle: a point of the triangle's plane is on it by the margin inside, not just inside
+    or beyond an edge (a grazing probe's float64 crossing can lie off its float32 hit)."""
+    corners = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]] * 4)
+    normal = np.array([[0.0, 0.0, 1.0]] * 4)
+    x = np.array([[0.25, 0.25, 0.0], [0.5, 0.01 + 1e-9, 0.0], [0.5, 0.01 - 1e-9, 0.0], [0.5, -0.2, 0.0]])
+    np.testing.assert_array_equal(occlusion.on_triangle(corners, normal, x, 0.01), [True, True, False, False])
+    flipped = corners[:, [0, 2, 1]]                # the other winding has the other normal
+    np.testing.assert_array_equal(occlusion.on_triangle(flipped, -normal, x, 0.01), [True, True, False, False])
 
 
 def test_a_curved_object_of_small_triangles_gets_no_probes():
