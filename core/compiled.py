@@ -193,6 +193,21 @@ def cone_stops(flat, planes, apex, target, radius, points, first, count, eps, re
     return out
 
 
+def shaft_pairs(flat, planes, apex, target, radius, points, first, count, eps, pair_start, pair_points,
+                max_triangles):
+    """(n,) int8 each segment of group g (from apex[g] (g, 3) to pair_points[pair_start[g]:pair_start[g + 1]]
+    (n, 3), samples of a patch: points[first[g]:][:count[g]] of points (s, 3), all within radius (g,) of
+    target (g, 3)) decided against the triangles of its shaft, where it holds at most `max_triangles`:
+    1 free, 2 blocked, 0 undecided (kernels.shaft_pairs)."""
+    out = np.empty(len(pair_points), dtype=np.int8)
+    f64 = lambda x: np.ascontiguousarray(x, dtype=np.float64)
+    i64 = lambda x: np.ascontiguousarray(x, dtype=np.int64)
+    kernels().shaft_pairs(f64(apex), f64(target), f64(radius), f64(points), i64(first), i64(count), float(eps),
+                          i64(pair_start), f64(pair_points), *flat, *planes, np.empty(max_triangles, dtype=np.int64),
+                          out)
+    return out
+
+
 def culled_blocks(sensor, patches, o, a, u, margin=None):
     """measurability.cull_patches by the kernel, as the blocks that survive: (view (k,), patch (k,)) int64 in
     view-major order, what np.nonzero of cull_patches' (b, P) gives."""

@@ -474,6 +474,108 @@ def cone_stops(apex, target, radius, points, first, count, eps, reach, node_cent
         out[q] = 0.0 if best < hopeless else max(0.0, best - 1e-12 * (length + radius[q]) - 1e-14 * scale)
 
 
+@njit(nogil=True, cache=True, error_model="numpy")
+def shaft_pairs(apex, target, radius, points, first, count, eps, pair_start, pair_points, node_centre, node_radius,
+                level_start, leaf_centre, leaf_radius, tri, leaf, tri_normal, tri_offset, candidates, out):
+    """Each segment from apex[g] (g, 3) to pair_points[pair_start[g]:pair_start[g + 1]] (n, 3), samples of a
+    patch (points[first[g]:][:count[g]], all within radius[g] of target[g]), decided exactly against the
+    triangles of its shaft: out = 1 free, 2 blocked (the first hit nearer than its length less eps, as
+    raycast.segments_free; Moeller-Trumbore in float64), 0 undecided.
+
+    The shaft's triangles are those that may meet the cone from the apex tangent to the patch's sphere,
+    nearer than the sphere's far side, and whose shadow from the apex may hold a sample
+    (`triangle_kept_off`): every triangle any of its segments could hit but within eps / 2 of its end. A
+    group whose shaft holds more than len(candidates) of them (or whose apex is in the sphere) is left
+    undecided, for the rays. The tree as in `cone_stops`.
+    """
+    levels = len(level_start) - 1
+    stack_level = np.empty(4 * levels + 8, dtype=np.int64)
+    stack_node = np.empty(4 * levels + 8, dtype=np.int64)
+    m = len(tri)
+    most = len(candidates)
+    for g in range(len(apex)):
+        for j in range(pair_start[g], pair_start[g + 1]):
+            out[j] = 0
+        e0, e1, e2 = apex[g, 0], apex[g, 1], apex[g, 2]
+        x0, x1, x2 = target[g, 0] - e0, target[g, 1] - e1, target[g, 2] - e2
+        length = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        if length <= radius[g]:
+            continue
+        x0, x1, x2 = x0 / length, x1 / length, x2 / length
+        sin_d = radius[g] / length
+        cos_d = math.sqrt(max(0.0, 1.0 - sin_d * sin_d))
+        far = length + radius[g]
+        found = 0
+        stack_level[0] = levels - 1
+        stack_node[0] = 0
+        top = 1
+        while top > 0 and found <= most:
+            top -= 1
+            lv = stack_level[top]
+            i = stack_node[top]
+            gi = level_start[lv] + i
+            w0, w1, w2 = node_centre[gi, 0] - e0, node_centre[gi, 1] - e1, node_centre[gi, 2] - e2
+            dist = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            r = node_radius[gi]
+            if dist - r >= far or not sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
+                continue
+            if lv == 0:
+                for k in range(leaf * i, min(leaf * i + leaf, m)):
+                    v0, v1, v2 = leaf_centre[k, 0] - e0, leaf_centre[k, 1] - e1, leaf_centre[k, 2] - e2
+                    dk = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                    if dk - leaf_radius[k] >= far or \
+                            not sphere_meets_cone(v0, v1, v2, dk, leaf_radius[k], x0, x1, x2, sin_d, cos_d):
+                        continue
+                    if triangle_kept_off(e0, e1, e2, tri, k, tri_normal[k, 0], tri_normal[k, 1], tri_normal[k, 2],
+                                         tri_offset[k], points, first[g], count[g], far, eps):
+                        continue
+                    if found < most:
+                        candidates[found] = k
+                    found += 1
+                    if found > most:
+                        break
+                continue
+            size = level_start[lv] - level_start[lv - 1]
+            a, b = 2 * i, 2 * i + 1
+            if a < size:
+                stack_level[top] = lv - 1
+                stack_node[top] = a
+                top += 1
+            if b < size:
+                stack_level[top] = lv - 1
+                stack_node[top] = b
+                top += 1
+        if found > most:
+            continue
+        for j in range(pair_start[g], pair_start[g + 1]):
+            d0, d1, d2 = pair_points[j, 0] - e0, pair_points[j, 1] - e1, pair_points[j, 2] - e2
+            seg = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            limit = seg - eps
+            if not limit > 0:
+                out[j] = 1                       # raycast.segments_free: a segment within eps is free
+                continue
+            d0, d1, d2 = d0 / seg, d1 / seg, d2 / seg
+            blocked = False
+            for c in range(found):
+                k = candidates[c]
+                a0, a1, a2 = tri[k, 0, 0], tri[k, 0, 1], tri[k, 0, 2]
+                f0, f1, f2 = tri[k, 1, 0] - a0, tri[k, 1, 1] - a1, tri[k, 1, 2] - a2
+                s0, s1, s2 = tri[k, 2, 0] - a0, tri[k, 2, 1] - a1, tri[k, 2, 2] - a2
+                h0, h1, h2 = d1 * s2 - d2 * s1, d2 * s0 - d0 * s2, d0 * s1 - d1 * s0
+                det = f0 * h0 + f1 * h1 + f2 * h2
+                if det == 0.0:
+                    continue
+                o0, o1, o2 = e0 - a0, e1 - a1, e2 - a2
+                u = (o0 * h0 + o1 * h1 + o2 * h2) / det
+                q0, q1, q2 = o1 * f2 - o2 * f1, o2 * f0 - o0 * f2, o0 * f1 - o1 * f0
+                v = (d0 * q0 + d1 * q1 + d2 * q2) / det
+                t = (s0 * q0 + s1 * q1 + s2 * q2) / det
+                if u >= 0.0 and v >= 0.0 and u + v <= 1.0 and t > 0.0 and t < limit:
+                    blocked = True
+                    break
+            out[j] = 2 if blocked else 1
+
+
 @njit(inline="always", error_model="numpy")
 def angle_to(x0, x1, x2, y0, y1, y2):
     """measurability._angle for one pair: the angle between unit x and y (|y| > 0; nan counts as 0)."""

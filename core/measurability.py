@@ -269,6 +269,13 @@ PROOF_MIN_SEGMENTS = 3
 # does not: numpy's proofs at 32 took 8.8 s on the bunny 2,000^2 against 3.2 s at 8.
 PROOF_PATCH_SIZE_COMPILED = 32
 PROOF_MIN_SEGMENTS_COMPILED = 2
+# ... and a block's segments that these leave are decided on the triangles of its shaft (compiled.shaft_pairs)
+# where it holds at most this many, while that decides at least SHAFT_SAVES segments a shaft tried, judged
+# from SHAFT_TRIAL shafts on: a room's shafts hold a few large triangles (floor of rooms 20,000 x 3,000: 11 a
+# shaft), a scanned object's many small ones (the bunny's: 0.3).
+SHAFT_MAX_TRIANGLES = 64
+SHAFT_SAVES = 2
+SHAFT_TRIAL = 500
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
 HIERARCHICAL_MIN_PAIRS = 10_000_000
@@ -354,24 +361,63 @@ def _near_free(clearance, points, rows, emitter, stop):
     return out
 
 
-def _rays_free(caster, eps, stats, emitter, points, proven, kernels):
-    """(k,) bool: segments from `emitter` (k, 3) to `points` (k, 3) free; rays only where not `proven`."""
+def _shaft_decided(geometry: ProofGeometry, patches, emitter, patch, group, points, todo, eps, min_segments,
+                   stats, segment=None):
+    """(k,) int8 the segments from emitter (k, 3) to points (k, 3), samples of patch (k,), decided against
+    their shaft's triangles (compiled.shaft_pairs): 1 free, 2 blocked, 0 not (not in `todo` (k,) bool, or in
+    a group of fewer than `min_segments` such segments, or in a shaft of more than SHAFT_MAX_TRIANGLES, or
+    left out while the trial's SHAFT_TRIAL shafts are made up). `group` (k,) int64 keys the segments that
+    share an emitter and a patch, `segment` (k,) int64 or None the same segments (the laser's of a position's
+    rolls: decided once); `stats` counts the shafts tested and the segments decided."""
+    state = np.zeros(len(points), dtype=np.int8)
+    idx = np.flatnonzero(todo)
+    if not len(idx):
+        return state
+    if segment is not None:
+        _, pick, back = np.unique(segment[idx], return_index=True, return_inverse=True)
+        distinct = np.zeros(len(points), dtype=bool)
+        distinct[idx[pick]] = True
+        state[idx] = _shaft_decided(geometry, patches, emitter, patch, group, points, distinct, eps, min_segments,
+                                    stats)[idx[pick]][back.reshape(-1)]
+        return state
+    idx = idx[np.argsort(group[idx], kind="stable")]
+    _, start, count = np.unique(group[idx], return_index=True, return_counts=True)
+    big = count >= min_segments
+    if not big.any():
+        return state
+    start, count = start[big], count[big]
+    if stats["shaft_tests"] < SHAFT_TRIAL:
+        start, count = start[:SHAFT_TRIAL - stats["shaft_tests"]], count[:SHAFT_TRIAL - stats["shaft_tests"]]
+    pairs = idx[np.repeat(start, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)]
+    lead, q = idx[start], patch[idx[start]]
+    state[pairs] = compiled.shaft_pairs(geometry.field, geometry.planes, emitter[lead], patches.centre[q],
+                                        patches.radius[q], geometry.sorted_points, patches.start[q], patches.size[q],
+                                        eps, np.concatenate([[0], np.cumsum(count)]), points[pairs],
+                                        SHAFT_MAX_TRIANGLES)
+    stats["shaft_tests"] += len(lead)
+    stats["segments_decided"] += int((state[pairs] > 0).sum())
+    return state
+
+
+def _rays_free(caster, eps, stats, emitter, points, proven, kernels, known=None):
+    """(k,) bool: segments from `emitter` (k, 3) to `points` (k, 3) free; rays only where not `proven` free
+    (nor `known`: proven free or blocked)."""
     if proven is None:
         stats["rays_cast"] += len(points)
         return segments_free(caster, emitter, points, eps, kernels)
     free = proven.copy()
-    todo = ~proven
+    todo = ~(proven if known is None else known)
     free[todo] = segments_free(caster, emitter[todo], points[todo], eps, kernels)
     stats["rays_cast"] += int(todo.sum())
     stats["segments_proven"] += int(proven.sum())
     return free
 
 
-def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, kernels):
+def _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, kernels, known=None):
     """(k,) bool: the laser's segments of pairs (view, row) free; views at one position (the rolls of a
     normal-offset position) share their segments, so each distinct (position, sample) costs one ray."""
-    todo = np.ones(len(view), dtype=bool) if proven is None else ~proven
-    free = np.ones(len(view), dtype=bool)
+    todo = np.ones(len(view), dtype=bool) if proven is None else ~(proven if known is None else known)
+    free = np.ones(len(view), dtype=bool) if proven is None else proven.copy()
     key, pick, back = np.unique(position_id[view[todo]] * s + row[todo], return_index=True, return_inverse=True)
     idx = np.flatnonzero(todo)[pick]
     free[todo] = segments_free(caster, o[view[idx]], p[row[idx]], eps, kernels)[back.reshape(-1)]
@@ -560,8 +606,14 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         laser_stop = np.full((len(positions), P), -1.0, dtype=np.float32)
         sample_patch = np.empty(s, dtype=np.int64)
         sample_patch[patches.order] = np.repeat(np.arange(P), patches.size)
-        # blocks_tried: the shafts tried, the laser's per (position, patch) and the camera's per (view, patch).
-        stats.update(segments_proven=0, blocks_tried=0, seconds_proofs=time.perf_counter() - t)
+        # blocks_tried: the shafts tried, the laser's per (position, patch) and the camera's per (view, patch);
+        # shaft_tests: the groups of segments decided on their shaft's triangles (_shaft_decided).
+        stats.update(segments_proven=0, blocks_tried=0, shaft_tests=0, segments_decided=0,
+                     seconds_proofs=time.perf_counter() - t)
+
+        def shaft_tests_pay():
+            return proof_geometry.compiled and (stats["shaft_tests"] < SHAFT_TRIAL
+                                                or stats["segments_decided"] >= SHAFT_SAVES * stats["shaft_tests"])
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
             raise PlanCancelled("measurability cancelled")
@@ -621,7 +673,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                     stats["pairs_after_tests"] += int(behind.sum())
                 t += time.perf_counter() - t_discs             # the occlusion's time, not the tests'
                 stats["seconds_occlusion"] += time.perf_counter() - t_discs
-            proven = None
+            proven = known = None
             if proofs:
                 t_proofs = time.perf_counter()
                 pos = position_id[vi[block_of]]
@@ -639,19 +691,26 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                         _proven_stops(proof_geometry, patches, positions[key // P], key % P, eps))
                     stats["blocks_tried"] += len(key)
                 proven = _near_free(clearance, pv, row, ov, laser_stop[pos, pi[block_of]].astype(np.float64))
+                if shaft_tests_pay():
+                    # What the shafts and the clearance leave, decided on the shaft's few triangles.
+                    state = _shaft_decided(proof_geometry, patches, ov, pi[block_of], pos * P + pi[block_of], pv,
+                                           ~proven, eps, proof_min_segments, stats,
+                                           pos * s + row if shared_positions else None)
+                    known = proven | (state > 0)
+                    proven |= state == 1
                 t += time.perf_counter() - t_proofs            # the proofs' time is theirs, not the tests'
                 stats["seconds_proofs"] += time.perf_counter() - t_proofs
             stats["pairs_after_tests"] += len(row)
             stats["seconds_tests"] += time.perf_counter() - t
             t = time.perf_counter()
             if shared_positions:
-                free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, kernels)
+                free = _laser_free(caster, eps, stats, o, p, position_id, s, view, row, proven, kernels, known)
             else:
-                free = _rays_free(caster, eps, stats, ov, pv, proven, kernels)
+                free = _rays_free(caster, eps, stats, ov, pv, proven, kernels, known)
             if two_emitters:
                 view, row, pv = view[free], row[free], pv[free]
                 cam = camera_positions(sensor, ov[free], av[free], uv[free])
-                proven = None
+                proven = known = None
                 if proofs:
                     t_proofs = time.perf_counter()
                     blocks = block_of[free]
@@ -662,9 +721,14 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                         sensor, o[vi[fresh]], a[vi[fresh]], u[vi[fresh]]), pi[fresh], eps)
                     stats["blocks_tried"] += len(fresh)
                     proven = _near_free(clearance, pv, row, cam, block_camera[blocks])
+                    if shaft_tests_pay():
+                        state = _shaft_decided(proof_geometry, patches, cam, pi[blocks], blocks, pv, ~proven, eps,
+                                               proof_min_segments, stats)
+                        known = proven | (state > 0)
+                        proven |= state == 1
                     t += time.perf_counter() - t_proofs        # not the visibility rays'
                     stats["seconds_proofs"] += time.perf_counter() - t_proofs
-                free = _rays_free(caster, eps, stats, cam, pv, proven, kernels)
+                free = _rays_free(caster, eps, stats, cam, pv, proven, kernels, known)
             rows_out.append(row[free].astype(np.int32))
             cols_out.append(view[free].astype(np.int32))
             stats["seconds_visibility"] += time.perf_counter() - t

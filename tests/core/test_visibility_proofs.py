@@ -107,10 +107,13 @@ def _inside(mesh, face, p):
                                                  ("dslr-24mp", "view-sphere")])
 @pytest.mark.parametrize("kernels", KERNELS)
 def test_hierarchical_matrix_equals_independent_evaluation(sensor_name, method, kernels):
-    """(With the kernels the far parts are the exact cone stops, kernels.cone_stops, not the distance bound's.)"""
+    """(With the kernels the far parts are the exact cone stops, kernels.cone_stops, not the distance bound's,
+    and what they leave is decided on the shafts' triangles where few: the blocks' large faces, the laser's
+    segments of a position's rolls once.)"""
     m, expected = against_reference(sensor_name, method, 300, 60, method="hierarchical", kernels=kernels)
     assert expected.sum() > 300
     assert (m.to_dense() != expected).sum() == 0
+    assert (m.stats["segments_decided"] > 300) == kernels
     culled, _ = against_reference(sensor_name, method, 300, 60, method="culling")
     # Segments proven free took no ray: the same matrix for fewer rays.
     assert m.stats["segments_proven"] > 0.3 * expected.sum()
@@ -361,3 +364,46 @@ def test_giving_up_proves_the_same_pairs():
     proven_early = measurability._near_free(geometry.clearance, points, rows, apex[pair_block], early[pair_block])
     assert proven_full.sum() > 0.2 * len(rows)
     np.testing.assert_array_equal(proven_early, proven_full)
+
+
+@needs_numba
+@pytest.mark.parametrize("scene", ["two blocks", "brick-wall rooms"])
+def test_segments_decided_on_their_shafts_triangles_are_the_rays_answers(scene):
+    """compiled.shaft_pairs from random apexes (the two blocks) or the tripod grid (the brick-wall rooms) to
+    every sample of every patch: each segment it decides, free or blocked, is what the numpy caster's ray says
+    (raycast.segments_free), many are decided each way, and a shaft allowed no triangle decides only
+    segments free of every triangle."""
+    from core import compiled
+    from core.raycast import segments_free
+    from test_measurability_reference import brick_wall_rooms, tls_case
+    if scene == "two blocks":
+        mesh = TargetMesh.from_arrays(*two_blocks())
+        samples = sample_surface(mesh, 600, seed=3)
+        rng = np.random.default_rng(3)
+        apexes = samples.points[rng.choice(len(samples.points), 12)] + rng.uniform(0.05, 0.4, (12, 1)) \
+            * samples.normals[rng.choice(len(samples.points), 12)] + np.array([0.0, 0.0, 0.3])
+    else:
+        mesh = brick_wall_rooms()
+        _, samples, _, cands = tls_case(mesh, n_samples=1500, n_cands=12)
+        apexes = np.unique(cands.position, axis=0)
+    sensor = preset("phase-shift-tls")
+    patches = measurability.patches_for(samples, "hierarchical", kernels=True)
+    geometry = measurability.ProofGeometry.of(samples, mesh, sensor, patches, kernels=True)
+    P = len(patches.start)
+    group_apex = np.repeat(np.arange(len(apexes)), P)
+    group_patch = np.tile(np.arange(P), len(apexes))
+    size = patches.size[group_patch]
+    pair_start = np.concatenate([[0], np.cumsum(size)])
+    at = np.repeat(patches.start[group_patch], size) + np.arange(int(size.sum())) - np.repeat(pair_start[:-1], size)
+    rows = patches.order[at]
+    args = (geometry.field, geometry.planes, apexes[group_apex], patches.centre[group_patch],
+            patches.radius[group_patch], geometry.sorted_points, patches.start[group_patch], size, mesh.epsilon,
+            pair_start, samples.points[rows])
+    state = compiled.shaft_pairs(*args, 64)
+    free = segments_free(NumpyRayCaster(mesh.vertices, mesh.faces), apexes[np.repeat(group_apex, size)],
+                         samples.points[rows], mesh.epsilon)
+    decided = state > 0
+    np.testing.assert_array_equal(state[decided] == 1, free[decided])
+    assert decided.sum() > 0.5 * len(rows) and (state == 1).sum() > 100 and (state == 2).sum() > 100
+    none = compiled.shaft_pairs(*args, 0)
+    assert (none != 2).all() and free[none == 1].all() and (none == 0).sum() > (state == 0).sum()
