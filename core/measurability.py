@@ -26,7 +26,11 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
    emitter may hold a sample of the patch; else sphere tracing on a distance
    bound), and each pair's near part is checked against its sample's
    local clearance (core/visibility_proofs.py); a segment proven free costs no
-   ray.
+   ray. With the kernels, what these leave of a block is decided on the
+   triangles of its shaft where they are few (compiled.shaft_pairs).
+2b. With the mesh: a pair whose laser segment crosses its block's disc (where
+   the block's probe hit a wall without a proof, occlusion.BlockProofs) is
+   blocked, with no ray.
 3. Visibility rays for the survivors only (laser first, one ray per distinct
    (position, sample) of a chunk: the rolls of a position share it; the
    triangulation camera only for pairs the laser sees).
@@ -440,13 +444,14 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
 
     The hierarchical proofs cost fixed work (each sample's clearance, the triangle tree) and about 2-9 us a
     block's shaft with the kernels, and save most rays (bunny 2,000^2: 0.25 a measurable pair against
-    culling's 1.39; the floor of rooms 20,000 x 3,000: 1.25 against occlusion's 2.02 on BVH). Only Blender's
+    culling's 1.39; the floor of rooms 20,000 x 3,000: 0.17 against occlusion's 1.71). Only Blender's
     BVH tree, one Python call a ray (about 3 us), makes that pay, and only at scale: with the kernels from
     HIERARCHICAL_MIN_PAIRS_COMPILED on, where the proofs get threads (one thread each: bunny 1,000^2 0.71 s
     against culling's 0.52 s, 1,400^2 1.19 against 0.93 s; 2,000^2 1.69 s on 2 threads against
     straightforward's 2.39 s and culling's 2.02 s on one; 10,000^2 18.4 s against culling's 48.4 s at an
-    earlier stop; the floor 29.1 s against occlusion's 40.2 s); in numpy from HIERARCHICAL_MIN_PAIRS on. On
-    Embree (0.2-0.4 us a ray) culling is faster at every size measured. Above HIERARCHICAL_MAX_PAIRS its per
+    earlier stop; the floor 13.2 s against straightforward's 61.2 s, occlusion's 40.2 s before its discs); in
+    numpy from HIERARCHICAL_MIN_PAIRS on. On Embree (0.2-0.4 us a ray) culling is faster at every size
+    measured (the floor: 3.59 s with its probes and discs, the hierarchical proofs 9.66 s). Above HIERARCHICAL_MAX_PAIRS its per
     (position, patch) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
