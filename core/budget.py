@@ -111,6 +111,8 @@ BLOCK_STATE_OCTANT_SHARE = 1 / 2
 # discs, an int32 triangle and a float32 radius per (position, patch) while they fit MAX_DISC_STATES.
 RASTER_BYTES = 4 * occlusion.MAX_RASTERS * occlusion.RASTER_CELLS ** 2
 DISC_BYTES = 8
+# mesh.occluders: each triangle's plane, region and corners (112 B) and its boundary pieces.
+OCCLUDER_FACE_BYTES = 200
 # The hierarchical proofs (measurability.auto_method picks them on the BVH tree at scale): the distance bound,
 # the triangle tree and each sample's clearance with their temporaries, measured 200-270 MB above culling on
 # the bunny at 2,000^2 to 10,000^2 (benchmarks/hierarchical.py's +MB); and a float32 stop per (position,
@@ -266,7 +268,7 @@ def stage_bytes(shape: Shape, samples: int, candidates: int, faces: int, pairs: 
     measure_method = measurability.auto_method(shape.caster, s, v, with_mesh=True)
     blocks = BLOCK_STATE_PATCH_SHARE * v * s
     states = min(blocks, occlusion.MAX_BLOCK_STATES) \
-        + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES) + RASTER_BYTES
+        + min(BLOCK_STATE_OCTANT_SHARE * v * s, occlusion.MAX_BLOCK_STATES) + RASTER_BYTES + OCCLUDER_FACE_BYTES * f
     states += DISC_BYTES * min(blocks, occlusion.MAX_DISC_STATES)
     if measure_method == "hierarchical":
         states += HIERARCHICAL_BYTES + HIERARCHICAL_BLOCK_SHARE * v * s

@@ -237,11 +237,11 @@ def region_margins(x, region, edge_start, edges, out):
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def pairs_behind(pos, q, points, positions, patch_centre, disc_face, disc_radius, normal, offset, eps, out):
+def pairs_behind(pos, q, points, positions, patch_centre, disc_face, disc_radius, normal, offset, tilt, eps, out):
     """occlusion.BlockProofs.pairs_behind: out[i] = the segment from positions[pos[i]] to points[i] (k, 3) of
     block (pos[i], q[i]) crosses the plane of the block's disc (its triangle disc_face[pos, q] >= 0, -1 for
     none; centred where the axis to patch_centre[q] crosses the plane, occlusion.disc_centres) inside the
-    disc, the sample more than 1.01 eps beyond the plane."""
+    disc by tilt / sin(the segment's angle to the plane), the sample more than 1.01 eps beyond the plane."""
     for i in range(len(pos)):
         f = disc_face[pos[i], q[i]]
         out[i] = False
@@ -263,7 +263,9 @@ def pairs_behind(pos, q, points, positions, patch_centre, disc_face, disc_radius
         w0 = o0 + t * (p0 - o0) - (o0 + tc * u0)
         w1 = o1 + t * (p1 - o1) - (o1 + tc * u1)
         w2 = o2 + t * (p2 - o2) - (o2 + tc * u2)
-        out[i] = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) <= np.float64(disc_radius[pos[i], q[i]])
+        s0, s1, s2 = p0 - o0, p1 - o1, p2 - o2
+        drift = tilt * math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) / abs(so - sp)
+        out[i] = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) + drift <= np.float64(disc_radius[pos[i], q[i]])
 
 
 @njit(inline="always", error_model="numpy")

@@ -451,8 +451,8 @@ def auto_method(caster_name: str, samples: int, candidates: int, with_mesh: bool
     straightforward's 2.39 s and culling's 2.02 s on one; 10,000^2 18.4 s against culling's 48.4 s at an
     earlier stop; the floor 13.2 s against straightforward's 61.2 s, occlusion's 40.2 s before its discs); in
     numpy from HIERARCHICAL_MIN_PAIRS on. On Embree (0.2-0.4 us a ray) culling is faster at every size
-    measured (the floor: 3.59 s with its probes and discs, the hierarchical proofs 9.66 s). Above HIERARCHICAL_MAX_PAIRS its per
-    (position, patch) stops would outgrow occlusion.MAX_BLOCK_STATES.
+    measured (the floor: 3.59 s with its probes and discs, the hierarchical proofs 9.66 s). Above
+    HIERARCHICAL_MAX_PAIRS its per (position, patch) stops would outgrow occlusion.MAX_BLOCK_STATES.
     """
     pairs = samples * candidates
     if kernels is None:

@@ -64,6 +64,8 @@ class Occluders:
     edges : (e, 2, 3) float64, the regions' boundary edges: the pieces of the triangles' edges that no
         coplanar triangle on the other side shares
     corners : (m, 3, 3) float64, each triangle's vertices (for the probes' discs: is a crossing on its hit)
+    tilt : how far apart the planes of one region's triangles may lie within the mesh's box (their keys'
+        rounding: normals and offsets within KEY_QUANTUM, of a unit and of the diagonal)
     """
 
     normal: np.ndarray
@@ -72,6 +74,7 @@ class Occluders:
     edge_start: np.ndarray
     edges: np.ndarray
     corners: np.ndarray
+    tilt: float
     # Rasters of the distance to the boundary, made on a region's first probes (`margin_raster`).
     rasters: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -101,8 +104,9 @@ class Occluders:
         ends = np.concatenate([p1, tri[:, [1, 2, 0]].reshape(-1, 3)])
         order = np.argsort(owner, kind="stable")
         edge_start = np.searchsorted(owner[order], np.arange(int(region.max(initial=-1)) + 2))
+        # Same keys: offsets within KEY_QUANTUM * scale, normals within sqrt(3) KEY_QUANTUM over a diagonal.
         return cls(normal, offset, region, edge_start, np.stack([starts[order], ends[order]], axis=1),
-                   mesh.vertices[f])
+                   mesh.vertices[f], 3.0 * KEY_QUANTUM * scale)
 
 
 def plane_groups(mesh):
@@ -607,7 +611,8 @@ class BlockProofs:
             compiled.kernels().pairs_behind(
                 np.ascontiguousarray(pos, dtype=np.int64), np.ascontiguousarray(q, dtype=np.int64),
                 np.ascontiguousarray(points, dtype=np.float64), self.positions, self.patches.centre,
-                self.disc_face, self.disc_radius, self.occluders.normal, self.occluders.offset, float(self.eps), out)
+                self.disc_face, self.disc_radius, self.occluders.normal, self.occluders.offset,
+                float(self.occluders.tilt), float(self.eps), out)
             return out
         face = self.disc_face[pos, q]
         i = np.flatnonzero(face >= 0)
@@ -624,7 +629,10 @@ class BlockProofs:
         apart = ((so > 0) & (sp < -1.01 * self.eps)) | ((so < 0) & (sp > 1.01 * self.eps))
         with np.errstate(divide="ignore", invalid="ignore"):
             x = o + (so / (so - sp))[:, None] * (p - o)
-        out[i] = apart & (row_norms(x - centre) <= self.disc_radius[pos[i], q[i]].astype(np.float64))
+            # The region's other triangles lie within its tilt of this plane: a segment at a grazing angle
+            # meets their planes up to tilt / sin(angle) from x.
+            drift = self.occluders.tilt * row_norms(p - o) / np.abs(so - sp)
+        out[i] = apart & (row_norms(x - centre) + drift <= self.disc_radius[pos[i], q[i]].astype(np.float64))
         return out
 
     def hidden(self, pos, q):

@@ -153,11 +153,11 @@ def test_the_probes_prove_the_same_blocks_hidden_both_ways():
                                                      indexing="ij"))
         args = (mesh.occluders, caster, positions[pos], np.full(len(pos), 0.01), centre[q], radius[q],
                 mesh.epsilon)
-        hidden, blocked = occlusion.hidden_blocks(*args)
-        hidden_k, blocked_k = occlusion.hidden_blocks(*args, kernels=True)
-        assert hidden.sum() > 0.2 * len(pos) and (blocked & ~hidden).any()
+        hidden, hit = occlusion.hidden_blocks(*args)
+        hidden_k, hit_k = occlusion.hidden_blocks(*args, kernels=True)
+        assert hidden.sum() > 0.2 * len(pos) and ((hit >= 0) & ~hidden).any()
         np.testing.assert_array_equal(hidden_k, hidden)
-        np.testing.assert_array_equal(blocked_k, blocked)
+        np.testing.assert_array_equal(hit_k, hit)
 
 
 @needs_numba

@@ -293,6 +293,38 @@ def test_every_pair_behind_a_probes_disc_is_blocked():
     assert not (behind & free).any()
 
 
+@pytest.mark.parametrize("kernels", KERNELS)
+def test_a_grazing_segment_under_a_region_tilted_within_its_keys_is_not_behind_the_disc(kernels):
+    """Two triangles whose planes differ by 1.4e-10 (within the plane keys' rounding: one region). A segment
+    at a grazing angle enters under the tilted one through the region's boundary and crosses the hit
+    triangle's plane inside the disc, its sample more than eps beyond: it is free (no triangle on it), so the
+    disc must not call it blocked; the disc's margin grows by the region's tilt over the segment's sine.
+    (A review's counter-example.)"""
+    from types import SimpleNamespace
+    length, height, tilt = 1.0, 0.3, 1.4e-10
+    v = np.array([[0, 0, 0], [0, length, 0], [tilt, length, height], [0, 0, height]], float)
+    mesh = TargetMesh.from_arrays(v, np.array([[0, 1, 3], [1, 2, 3]]), name="tilt")
+    occ, eps = mesh.occluders, mesh.epsilon
+    assert len(set(occ.region.tolist())) == 1
+    flat = int(np.flatnonzero(np.abs(mesh.vertices[mesh.faces][..., 0]).max(axis=1) == 0)[0])
+    centre = np.array([0.0, 0.3, 0.2])          # on the flat triangle; the nearest boundary edge at z = 0.3
+    entry = np.array([0.0, 0.3, height])
+    crossing = entry - np.array([0.0, 0.0, 0.011 * eps])
+    sheet = tilt * (entry[1] / length + entry[2] / height - 1)
+    u = np.array([-0.5 * sheet / (0.011 * eps), 0.0, -1.0])
+    u /= np.linalg.norm(u)
+    sample = crossing + 1.03 * eps / abs(u[0]) * u
+    position = crossing - (0.011 * eps + 0.05) / abs(u[2]) * u
+    patches = SimpleNamespace(centre=(position + 2 * (centre - position))[None], start=np.array([0]),
+                              size=np.array([1]), radius=np.array([0.01]))
+    caster = NumpyRayCaster(mesh.vertices, mesh.faces)
+    proofs = occlusion.BlockProofs(occ, caster, position[None], 0.0, patches, None, eps, kernels)
+    proofs._keep_discs(np.array([0]), np.array([0]), np.array([flat]))
+    assert proofs.disc_face[0, 0] == flat and np.linalg.norm(crossing - centre) < proofs.disc_radius[0, 0]
+    assert segments_free(caster, position[None], sample[None], eps)[0]
+    assert not proofs.pairs_behind(np.array([0]), np.array([0]), sample[None])[0]
+
+
 def test_a_disc_is_kept_only_where_its_crossing_lies_on_the_hit_triangle():
     """occlusion.on_triangle: a point of the triangle's plane is on it by the margin inside, not just inside
     or beyond an edge (a grazing probe's float64 crossing can lie off its float32 hit)."""
@@ -481,7 +513,7 @@ def test_a_sliver_whose_edges_lie_on_one_line_proves_nothing():
     sliver = int(np.flatnonzero(np.isclose(mesh.vertices[mesh.faces].mean(axis=1)[:, 0], 1.0))[0])
     assert occlusion.region_margin(occ, np.array([[0.5, 1e-12, 0.0]]), np.array([sliver]))[0] < 1e-9
     caster = NumpyRayCaster(mesh.vertices, mesh.faces)
-    hidden, blocked = occlusion.hidden_blocks(occ, caster, np.array([[0.5, 1e-12, 5.0]]), np.array([0.0]),
-                                              np.array([[0.5, 1e-12, -5.0]]), np.array([0.4]), mesh.epsilon)
+    hidden, _ = occlusion.hidden_blocks(occ, caster, np.array([[0.5, 1e-12, 5.0]]), np.array([0.0]),
+                                        np.array([[0.5, 1e-12, -5.0]]), np.array([0.4]), mesh.epsilon)
     assert not hidden[0]
     assert segments_free(caster, np.array([[0.5, 1e-12, 5.0]]), np.array([[0.5, 0.35, -5.0]]), mesh.epsilon)[0]
