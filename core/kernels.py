@@ -328,6 +328,31 @@ def sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
 
 
 @njit(inline="always", error_model="numpy")
+def cone_to_sphere(apex, target, radius, q):
+    """The cone from apex[q] tangent to the sphere (target[q], radius[q]): (e0, e1, e2, the unit axis x0, x1,
+    x2, the length to the centre, sin_d, cos_d of the half-angle); sin_d >= 1 where the apex is in the sphere
+    (the axis and cos_d then unset)."""
+    e0, e1, e2 = apex[q, 0], apex[q, 1], apex[q, 2]
+    x0, x1, x2 = target[q, 0] - e0, target[q, 1] - e1, target[q, 2] - e2
+    length = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    if length <= radius[q]:
+        return e0, e1, e2, 0.0, 0.0, 0.0, length, 1.0, 0.0
+    sin_d = radius[q] / length
+    return (e0, e1, e2, x0 / length, x1 / length, x2 / length, length, sin_d,
+            math.sqrt(max(0.0, 1.0 - sin_d * sin_d)))
+
+
+@njit(inline="always", error_model="numpy")
+def sphere_in_cone(centre, sphere_radius, g, e0, e1, e2, x0, x1, x2, sin_d, cos_d, limit):
+    """Whether sphere g (centre[g], sphere_radius[g]) may meet the cone from e (axis x, half-angle d) nearer
+    than `limit` from e."""
+    w0, w1, w2 = centre[g, 0] - e0, centre[g, 1] - e1, centre[g, 2] - e2
+    dist = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    r = sphere_radius[g]
+    return dist - r < limit and sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d)
+
+
+@njit(inline="always", error_model="numpy")
 def patch_low(n0, n1, n2, off, points, first, count):
     """The least n . y - off (n of any length) over a patch's samples: points[first:first + count]."""
     low = math.inf
@@ -410,15 +435,10 @@ def cone_stops(apex, target, radius, points, first, count, eps, reach, node_cent
     stack_node = np.empty(4 * levels + 8, dtype=np.int64)
     m = len(tri)
     for q in range(len(apex)):
-        e0, e1, e2 = apex[q, 0], apex[q, 1], apex[q, 2]
-        x0, x1, x2 = target[q, 0] - e0, target[q, 1] - e1, target[q, 2] - e2
-        length = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        e0, e1, e2, x0, x1, x2, length, sin_d, cos_d = cone_to_sphere(apex, target, radius, q)
         if length <= radius[q]:
             out[q] = 0.0
             continue
-        x0, x1, x2 = x0 / length, x1 / length, x2 / length
-        sin_d = radius[q] / length
-        cos_d = math.sqrt(max(0.0, 1.0 - sin_d * sin_d))
         # Out to the sphere's near side: inside it the samples' clearance takes over (searching on to its far
         # side proved almost nothing more on the bunny, 0.2% of the rays, for a third more time).
         best = length - radius[q]
@@ -430,18 +450,12 @@ def cone_stops(apex, target, radius, points, first, count, eps, reach, node_cent
             top -= 1
             lv = stack_level[top]
             i = stack_node[top]
-            g = level_start[lv] + i
-            w0, w1, w2 = node_centre[g, 0] - e0, node_centre[g, 1] - e1, node_centre[g, 2] - e2
-            dist = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-            r = node_radius[g]
-            if dist - r >= best or not sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
+            if not sphere_in_cone(node_centre, node_radius, level_start[lv] + i, e0, e1, e2, x0, x1, x2, sin_d,
+                                  cos_d, best):
                 continue
             if lv == 0:
                 for k in range(leaf * i, min(leaf * i + leaf, m)):
-                    v0, v1, v2 = leaf_centre[k, 0] - e0, leaf_centre[k, 1] - e1, leaf_centre[k, 2] - e2
-                    dk = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-                    if dk - leaf_radius[k] >= best or \
-                            not sphere_meets_cone(v0, v1, v2, dk, leaf_radius[k], x0, x1, x2, sin_d, cos_d):
+                    if not sphere_in_cone(leaf_centre, leaf_radius, k, e0, e1, e2, x0, x1, x2, sin_d, cos_d, best):
                         continue
                     dt = point_triangle_distance(e0, e1, e2, tri, k)
                     # The shadow last: only for the few triangles nearer than the nearest so far.
@@ -498,14 +512,9 @@ def shaft_pairs(apex, target, radius, points, first, count, eps, pair_start, pai
     for g in range(len(apex)):
         for j in range(pair_start[g], pair_start[g + 1]):
             out[j] = 0
-        e0, e1, e2 = apex[g, 0], apex[g, 1], apex[g, 2]
-        x0, x1, x2 = target[g, 0] - e0, target[g, 1] - e1, target[g, 2] - e2
-        length = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        e0, e1, e2, x0, x1, x2, length, sin_d, cos_d = cone_to_sphere(apex, target, radius, g)
         if length <= radius[g]:
             continue
-        x0, x1, x2 = x0 / length, x1 / length, x2 / length
-        sin_d = radius[g] / length
-        cos_d = math.sqrt(max(0.0, 1.0 - sin_d * sin_d))
         far = length + radius[g]
         found = 0
         stack_level[0] = levels - 1
@@ -515,18 +524,12 @@ def shaft_pairs(apex, target, radius, points, first, count, eps, pair_start, pai
             top -= 1
             lv = stack_level[top]
             i = stack_node[top]
-            gi = level_start[lv] + i
-            w0, w1, w2 = node_centre[gi, 0] - e0, node_centre[gi, 1] - e1, node_centre[gi, 2] - e2
-            dist = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-            r = node_radius[gi]
-            if dist - r >= far or not sphere_meets_cone(w0, w1, w2, dist, r, x0, x1, x2, sin_d, cos_d):
+            if not sphere_in_cone(node_centre, node_radius, level_start[lv] + i, e0, e1, e2, x0, x1, x2, sin_d,
+                                  cos_d, far):
                 continue
             if lv == 0:
                 for k in range(leaf * i, min(leaf * i + leaf, m)):
-                    v0, v1, v2 = leaf_centre[k, 0] - e0, leaf_centre[k, 1] - e1, leaf_centre[k, 2] - e2
-                    dk = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-                    if dk - leaf_radius[k] >= far or \
-                            not sphere_meets_cone(v0, v1, v2, dk, leaf_radius[k], x0, x1, x2, sin_d, cos_d):
+                    if not sphere_in_cone(leaf_centre, leaf_radius, k, e0, e1, e2, x0, x1, x2, sin_d, cos_d, far):
                         continue
                     if triangle_kept_off(e0, e1, e2, tri, k, tri_normal[k, 0], tri_normal[k, 1], tri_normal[k, 2],
                                          tri_offset[k], points, first[g], count[g], far, eps):
