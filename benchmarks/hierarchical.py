@@ -536,10 +536,11 @@ def main(argv=None):
           + ("takes method=" if hier_ok else "has no `method` parameter: culling = compute(), hierarchical not "
              "available") + ("; it takes mesh= (core/occlusion.py)" if "mesh" in params else ""))
     from core import compiled, measurability
-    # Older commits (worktrees compared in the same session) had one patch size and shaft rule for both.
-    compiled_rule = (getattr(measurability, "PROOF_PATCH_SIZE_COMPILED", measurability.PROOF_PATCH_SIZE),
-                     getattr(measurability, "PROOF_MIN_SEGMENTS_COMPILED", measurability.PROOF_MIN_SEGMENTS))
-    numpy_rule = (measurability.PROOF_PATCH_SIZE, measurability.PROOF_MIN_SEGMENTS)
+    # Older commits (worktrees compared in the same session) had one patch size and shaft rule for both, or
+    # none (before 58d10af).
+    numpy_rule = (getattr(measurability, "PROOF_PATCH_SIZE", None), getattr(measurability, "PROOF_MIN_SEGMENTS", 1))
+    compiled_rule = (getattr(measurability, "PROOF_PATCH_SIZE_COMPILED", numpy_rule[0]),
+                     getattr(measurability, "PROOF_MIN_SEGMENTS_COMPILED", numpy_rule[1]))
     if args.proof_min_segments:
         compiled_rule, numpy_rule = (compiled_rule[0], args.proof_min_segments), (numpy_rule[0], args.proof_min_segments)
     print(f"pair stage: {compiled.status()[1]} from {measurability.KERNEL_MIN_PAIRS:,} pairs on; hierarchical "

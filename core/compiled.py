@@ -6,8 +6,9 @@ clearance, Embree's rays in its own frame) is a few dozen flops an item that num
 one loop does each in a pass, without the GIL (`core/kernels.py`), with the same answers as the numpy function
 it stands for (the same float64 operations in the same order). The hierarchical proofs' exact shafts
 (`kernels.cone_stops`) have no numpy twin: numpy sphere-traces a distance bound instead, which proves fewer
-segments (the same matrix, more rays). `available()` says whether the kernels can run; `status()` says why
-not.
+segments (the same matrix, more rays); nor has `kernels.shaft_pairs`, which decides what the shafts leave on
+their few triangles in float64 (where a float32 ray would answer otherwise at a triangle's edge, a few pairs in
+millions differ). `available()` says whether the kernels can run; `status()` says why not.
 """
 
 from __future__ import annotations

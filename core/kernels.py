@@ -1,9 +1,10 @@
 """The numba kernels behind core/compiled.py, which loads this file (only where numba is installed) as one
 module whatever package imported core: it imports nothing of the project.
 
-Each kernel but one mirrors a numpy function of core/ operation for operation (float64, the same order of the
-additions), so that both give the same answers; `cone_stops`, the hierarchical proofs' exact far parts, has
-no numpy twin (numpy sphere-traces a distance bound instead). They run without the GIL (measurability's
+Each kernel but two mirrors a numpy function of core/ operation for operation (float64, the same order of the
+additions), so that both give the same answers; `cone_stops`, the hierarchical proofs' exact far parts, and
+`shaft_pairs`, the segments they leave decided on their shafts' triangles, have no numpy twin (numpy
+sphere-traces a distance bound instead, and casts the rays). They run without the GIL (measurability's
 threads) and are cached on disk after their first compilation.
 """
 

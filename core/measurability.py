@@ -10,7 +10,8 @@ Rows are samples, columns are candidates; the matrix is kept sparse by column
 1b. With the mesh given: each distinct (position, patch) block that survives
    gets one probe ray to the patch centre; a block behind the planar polygon
    the probe hits, crossed by the whole shaft, is dropped (core/occlusion.py:
-   an exact proof). A block whose probe is blocked without a proof has its
+   an exact proof). A block whose probe is blocked without a proof keeps a
+   disc on the wall it hit (step 2b), or where it could keep none has its
    patch split into octants, each probed and proven in turn (Figure 4's
    recursion, one level); its pairs in hidden octants are dropped before the
    exact tests. Probing stops when it saves fewer than PROBE_SAVES rays a
@@ -41,9 +42,10 @@ No dense views x samples float array is ever built. The work splits into cells o
 `compute_parallel` hands them to a thread on every core (numpy, Embree and the kernels release the GIL;
 Blender's BVH tree, one Python call a ray, holds it, so its rays take turns while the rest runs alongside).
 
-The per-pair and per-block loops (culling, the pair tests, the probes' proofs, the samples' clearance, the
-exact shafts, Embree's rays) run in core/kernels.py where numba is installed (core/compiled.py), from KERNEL_MIN_PAIRS pairs on:
-the same answers as the numpy code beside them, without the GIL.
+The per-pair and per-block loops (culling, the pair tests, the probes' proofs and discs, the samples'
+clearance, the exact shafts, Embree's rays) run in core/kernels.py where numba is installed (core/compiled.py),
+from KERNEL_MIN_PAIRS pairs on, without the GIL: the same answers as the numpy code beside them, but for the
+shafts' own decisions (float64, where numpy casts a ray: a few pairs in millions apart).
 """
 
 from __future__ import annotations
@@ -273,13 +275,11 @@ PROOF_MIN_SEGMENTS = 3
 # does not: numpy's proofs at 32 took 8.8 s on the bunny 2,000^2 against 3.2 s at 8.
 PROOF_PATCH_SIZE_COMPILED = 32
 PROOF_MIN_SEGMENTS_COMPILED = 2
-# ... and a block's segments that these leave are decided on the triangles of its shaft (compiled.shaft_pairs)
-# where it holds at most this many, while that decides at least SHAFT_SAVES segments a shaft tried, judged
-# from SHAFT_TRIAL shafts on: a room's shafts hold a few large triangles (floor of rooms 20,000 x 3,000: 11 a
-# shaft), a scanned object's many small ones (the bunny's: 0.3).
+# ... and, on a mesh of large planar regions (probes_worthwhile: a room's, whose shafts hold a few large
+# triangles), a block's segments that these leave are decided on the triangles of its shaft
+# (compiled.shaft_pairs) where it holds at most this many. A scanned object's shafts hold many small ones: on
+# the bunny 2,000^2 they decided 0.3 segments a shaft tried, the floor of rooms' 17.
 SHAFT_MAX_TRIANGLES = 64
-SHAFT_SAVES = 2
-SHAFT_TRIAL = 500
 # auto_method: the hierarchical proofs on the BVH tree from this many (sample, candidate) pairs on, up to
 # where their stop per (position, patch) would outgrow the block states' bound.
 HIERARCHICAL_MIN_PAIRS = 10_000_000
@@ -369,10 +369,10 @@ def _shaft_decided(geometry: ProofGeometry, patches, emitter, patch, group, poin
                    stats, segment=None):
     """(k,) int8 the segments from emitter (k, 3) to points (k, 3), samples of patch (k,), decided against
     their shaft's triangles (compiled.shaft_pairs): 1 free, 2 blocked, 0 not (not in `todo` (k,) bool, or in
-    a group of fewer than `min_segments` such segments, or in a shaft of more than SHAFT_MAX_TRIANGLES, or
-    left out while the trial's SHAFT_TRIAL shafts are made up). `group` (k,) int64 keys the segments that
-    share an emitter and a patch, `segment` (k,) int64 or None the same segments (the laser's of a position's
-    rolls: decided once); `stats` counts the shafts tested and the segments decided."""
+    a group of fewer than `min_segments` such segments, or in a shaft of more than SHAFT_MAX_TRIANGLES).
+    `group` (k,) int64 keys the segments that share an emitter and a patch, `segment` (k,) int64 or None the
+    same segments (the laser's of a position's rolls: decided once); `stats` counts the shafts tested and
+    the distinct segments decided."""
     state = np.zeros(len(points), dtype=np.int8)
     idx = np.flatnonzero(todo)
     if not len(idx):
@@ -390,8 +390,6 @@ def _shaft_decided(geometry: ProofGeometry, patches, emitter, patch, group, poin
     if not big.any():
         return state
     start, count = start[big], count[big]
-    if stats["shaft_tests"] < SHAFT_TRIAL:
-        start, count = start[:SHAFT_TRIAL - stats["shaft_tests"]], count[:SHAFT_TRIAL - stats["shaft_tests"]]
     pairs = idx[np.repeat(start, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)]
     lead, q = idx[start], patch[idx[start]]
     state[pairs] = compiled.shaft_pairs(geometry.field, geometry.planes, emitter[lead], patches.centre[q],
@@ -401,6 +399,15 @@ def _shaft_decided(geometry: ProofGeometry, patches, emitter, patch, group, poin
     stats["shaft_tests"] += len(lead)
     stats["segments_decided"] += int((state[pairs] > 0).sum())
     return state
+
+
+def _with_shaft_decisions(geometry, patches, emitter, patch, group, points, proven, eps, min_segments, stats,
+                          segment=None):
+    """(proven, known) (k,) bool: `proven` free and the segments decided free on their shafts' triangles, and
+    those with the ones decided blocked (`_shaft_decided` of what `proven` leaves)."""
+    state = _shaft_decided(geometry, patches, emitter, patch, group, points, ~proven, eps, min_segments, stats,
+                           segment)
+    return proven | (state == 1), proven | (state > 0)
 
 
 def _rays_free(caster, eps, stats, emitter, points, proven, kernels, known=None):
@@ -612,13 +619,13 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         sample_patch = np.empty(s, dtype=np.int64)
         sample_patch[patches.order] = np.repeat(np.arange(P), patches.size)
         # blocks_tried: the shafts tried, the laser's per (position, patch) and the camera's per (view, patch);
-        # shaft_tests: the groups of segments decided on their shaft's triangles (_shaft_decided).
+        # segments_proven: the segments free without a ray (by a shaft and the clearance, or decided free on
+        # the shaft's triangles), counted by pair; shaft_tests: the groups of segments tested on their shaft's
+        # triangles (_shaft_decided), segments_decided: the distinct segments so decided, free or blocked.
         stats.update(segments_proven=0, blocks_tried=0, shaft_tests=0, segments_decided=0,
                      seconds_proofs=time.perf_counter() - t)
-
-        def shaft_tests_pay():
-            return proof_geometry.compiled and (stats["shaft_tests"] < SHAFT_TRIAL
-                                                or stats["segments_decided"] >= SHAFT_SAVES * stats["shaft_tests"])
+        # The same for every cell of a problem (its patches), whatever the cut.
+        shafts_decide = proof_geometry.compiled and probes_worthwhile(mesh, patches)
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
             raise PlanCancelled("measurability cancelled")
@@ -696,13 +703,12 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                         _proven_stops(proof_geometry, patches, positions[key // P], key % P, eps))
                     stats["blocks_tried"] += len(key)
                 proven = _near_free(clearance, pv, row, ov, laser_stop[pos, pi[block_of]].astype(np.float64))
-                if shaft_tests_pay():
+                if shafts_decide:
                     # What the shafts and the clearance leave, decided on the shaft's few triangles.
-                    state = _shaft_decided(proof_geometry, patches, ov, pi[block_of], pos * P + pi[block_of], pv,
-                                           ~proven, eps, proof_min_segments, stats,
-                                           pos * s + row if shared_positions else None)
-                    known = proven | (state > 0)
-                    proven |= state == 1
+                    proven, known = _with_shaft_decisions(proof_geometry, patches, ov, pi[block_of],
+                                                          pos * P + pi[block_of], pv, proven, eps,
+                                                          proof_min_segments, stats,
+                                                          pos * s + row if shared_positions else None)
                 t += time.perf_counter() - t_proofs            # the proofs' time is theirs, not the tests'
                 stats["seconds_proofs"] += time.perf_counter() - t_proofs
             stats["pairs_after_tests"] += len(row)
@@ -726,11 +732,9 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
                         sensor, o[vi[fresh]], a[vi[fresh]], u[vi[fresh]]), pi[fresh], eps)
                     stats["blocks_tried"] += len(fresh)
                     proven = _near_free(clearance, pv, row, cam, block_camera[blocks])
-                    if shaft_tests_pay():
-                        state = _shaft_decided(proof_geometry, patches, cam, pi[blocks], blocks, pv, ~proven, eps,
-                                               proof_min_segments, stats)
-                        known = proven | (state > 0)
-                        proven |= state == 1
+                    if shafts_decide:
+                        proven, known = _with_shaft_decisions(proof_geometry, patches, cam, pi[blocks], blocks, pv,
+                                                              proven, eps, proof_min_segments, stats)
                     t += time.perf_counter() - t_proofs        # not the visibility rays'
                     stats["seconds_proofs"] += time.perf_counter() - t_proofs
                 free = _rays_free(caster, eps, stats, cam, pv, proven, kernels, known)
@@ -792,10 +796,13 @@ def compute_cell(samples: SurfaceSamples, candidates: Candidates, cell, sensor: 
     e.g. probes the cells repeat for positions they share with none).
     """
     start, stop = cell
+    # The whole problem's choices, so that every cell runs the same method with the same kernels (they set the
+    # patches and the shafts' rules).
+    if kwargs.get("kernels") is None:
+        kwargs["kernels"] = kernels_for(len(samples.points), len(candidates))
     if method == "auto":
-        # The whole problem's choice, so that every cell runs the same method.
         method = auto_method(getattr(caster, "name", ""), len(samples.points), len(candidates), mesh is not None,
-                             kwargs.get("kernels"))
+                             kwargs["kernels"])
     part = replace(candidates, position=candidates.position[start:stop], direction=candidates.direction[start:stop],
                    up=candidates.up[start:stop], connecting=0)
     kwargs.setdefault("workers", 1)

@@ -29,7 +29,7 @@ occluder):
 
 Cost: one probe ray per distinct (position, patch) block that passes the
 patch culling (and per octant of a block whose probe was blocked without a
-proof: `BlockProofs`), and per probe its region's distance to the boundary:
+proof and that kept no disc: `BlockProofs`), and per probe its region's distance to the boundary:
 read from the region's raster of that distance where the answer is clear by
 more than half a cell (`region_fits`), else measured to every boundary edge.
 Blocks not proven are left to the per-pair rays, so the matrix is the per-pair

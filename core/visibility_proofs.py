@@ -20,7 +20,8 @@ distance t from e that the block's shaft is proven empty to:
   azimuth, the near part is free.
 
 Both are exact (no probe, no sampling): a pair proven this way is visible under the contract's definition.
-Pairs not proven are left to the rays, so the matrix stays the per-pair definition's.
+Pairs not proven are left to the rays (or, with the kernels on a mesh of large planar regions, to a test on
+their shaft's few triangles: measurability._shaft_decided), so the matrix stays the per-pair definition's.
 
 Cost: the clearance is one traversal of the triangle tree (`core/triangle_tree.py`) per sample, over what
 lies within its reach above the elevation limit (it grows with the triangles within reach: the reach squared
