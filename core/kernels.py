@@ -174,6 +174,19 @@ def probe_crossings(origin, centre, cell_radius, radius, length, unit, face, nor
     return count
 
 
+@njit(inline="always", error_model="numpy")
+def edge_distance(x, i, edges, e):
+    """The distance from x[i] to segment edges[e] (2, 3): geometry.point_segment_distance for one pair."""
+    a0, a1, a2 = edges[e, 0, 0], edges[e, 0, 1], edges[e, 0, 2]
+    d0, d1, d2 = edges[e, 1, 0] - a0, edges[e, 1, 1] - a1, edges[e, 1, 2] - a2
+    w0, w1, w2 = x[i, 0] - a0, x[i, 1] - a1, x[i, 2] - a2
+    dd = d0 * d0 + d1 * d1 + d2 * d2
+    t = (w0 * d0 + w1 * d1 + w2 * d2) / dd if dd > 0 else 0.0
+    t = 0.0 if not t > 0.0 else (1.0 if t > 1.0 else t)
+    o0, o1, o2 = w0 - t * d0, w1 - t * d1, w2 - t * d2
+    return math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+
+
 @njit(nogil=True, cache=True, error_model="numpy")
 def regions_fit(x, region, need, edge_start, edges, raster_of, meta, shape, data_start, data, out):
     """occlusion.region_fits: out[i] = the distance from x[i] (k, 3) to the nearest boundary edge of its
@@ -203,14 +216,7 @@ def regions_fit(x, region, need, edge_start, edges, raster_of, meta, shape, data
                     continue
         fits = True
         for e in range(edge_start[r], edge_start[r + 1]):
-            a0, a1, a2 = edges[e, 0, 0], edges[e, 0, 1], edges[e, 0, 2]
-            d0, d1, d2 = edges[e, 1, 0] - a0, edges[e, 1, 1] - a1, edges[e, 1, 2] - a2
-            w0, w1, w2 = x[i, 0] - a0, x[i, 1] - a1, x[i, 2] - a2
-            dd = d0 * d0 + d1 * d1 + d2 * d2
-            t = (w0 * d0 + w1 * d1 + w2 * d2) / dd if dd > 0 else 0.0
-            t = 0.0 if not t > 0.0 else (1.0 if t > 1.0 else t)
-            o0, o1, o2 = w0 - t * d0, w1 - t * d1, w2 - t * d2
-            if math.sqrt(o0 * o0 + o1 * o1 + o2 * o2) < need[i]:
+            if edge_distance(x, i, edges, e) < need[i]:
                 fits = False
                 break
         out[i] = fits
@@ -224,14 +230,7 @@ def region_margins(x, region, edge_start, edges, out):
         r = region[i]
         best = np.inf
         for e in range(edge_start[r], edge_start[r + 1]):
-            a0, a1, a2 = edges[e, 0, 0], edges[e, 0, 1], edges[e, 0, 2]
-            d0, d1, d2 = edges[e, 1, 0] - a0, edges[e, 1, 1] - a1, edges[e, 1, 2] - a2
-            w0, w1, w2 = x[i, 0] - a0, x[i, 1] - a1, x[i, 2] - a2
-            dd = d0 * d0 + d1 * d1 + d2 * d2
-            t = (w0 * d0 + w1 * d1 + w2 * d2) / dd if dd > 0 else 0.0
-            t = 0.0 if not t > 0.0 else (1.0 if t > 1.0 else t)
-            o0, o1, o2 = w0 - t * d0, w1 - t * d1, w2 - t * d2
-            dist = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+            dist = edge_distance(x, i, edges, e)
             if dist < best:
                 best = dist
         out[i] = best

@@ -66,7 +66,7 @@ from .distance_field import DistanceBound
 from .raycast import cores, segments_free
 from .sampling import SurfaceSamples
 from .sensors import Sensor
-from .sparse import SparseBoolMatrix, hstack
+from .sparse import SparseBoolMatrix, hstack, run_indices
 from .triangle_tree import TriangleTree
 
 
@@ -390,7 +390,7 @@ def _shaft_decided(geometry: ProofGeometry, patches, emitter, patch, group, poin
     if not big.any():
         return state
     start, count = start[big], count[big]
-    pairs = idx[np.repeat(start, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)]
+    pairs = idx[run_indices(start, count)]
     lead, q = idx[start], patch[idx[start]]
     state[pairs] = compiled.shaft_pairs(geometry.field, geometry.planes, emitter[lead], patches.centre[q],
                                         patches.radius[q], geometry.sorted_points, patches.start[q], patches.size[q],
@@ -508,9 +508,8 @@ def _tested_pairs(sensor, margin, stats, p, n, o, a, u, patches, vi, pi, sizes, 
     """numpy's compiled.block_survivors: the pairs of blocks first..last that pass `pair_constraints`, the
     split blocks' pairs in hidden octants dropped first; (view, row, block, and their p, o, a, u rows)."""
     sz = sizes[first:last]
-    offsets = np.arange(int(sz.sum())) - np.repeat(np.cumsum(sz) - sz, sz)
     view = np.repeat(vi[first:last], sz)
-    row = patches.order[np.repeat(patches.start[pi[first:last]], sz) + offsets]
+    row = patches.order[run_indices(patches.start[pi[first:last]], sz)]
     block_of = np.repeat(np.arange(first, last), sz)
     if split is not None and split[first:last].any():
         # Pairs in an octant proven hidden go before any test, as a hidden block's do.
@@ -594,7 +593,8 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
     shared_positions = len(positions) < v        # rolls of one position: their laser rays are shared
     cell_radius = float(sensor.baseline) if sensor.type == "triangulation" else 0.0
     prover = None
-    if mesh is not None and len(positions) * P <= occlusion.MAX_BLOCK_STATES and probes_worthwhile(mesh, patches):
+    planar = mesh is not None and probes_worthwhile(mesh, patches)     # the probes' and the shafts' tests pay
+    if planar and len(positions) * P <= occlusion.MAX_BLOCK_STATES:
         sub = split_patches(p, patches) if np.median(patches.size) >= SPLIT_PATCHES_OF else None
         prover = occlusion.BlockProofs(mesh.occluders, caster, positions, cell_radius, patches, sub, eps, kernels)
     block = max(1, block_entries // max(P, 1))
@@ -625,7 +625,7 @@ def compute(samples: SurfaceSamples, candidates: Candidates, sensor: Sensor, cas
         stats.update(segments_proven=0, blocks_tried=0, shaft_tests=0, segments_decided=0,
                      seconds_proofs=time.perf_counter() - t)
         # The same for every cell of a problem (its patches), whatever the cut.
-        shafts_decide = proof_geometry.compiled and probes_worthwhile(mesh, patches)
+        shafts_decide = proof_geometry.compiled and planar
     for v0 in range(0, v, block):
         if should_cancel is not None and should_cancel():
             raise PlanCancelled("measurability cancelled")

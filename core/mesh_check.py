@@ -42,6 +42,7 @@ import numpy as np
 from .errors import PlanInputError
 from .geometry import point_triangle_distance
 from .registration import connected_roots
+from .sparse import run_indices
 
 WELD_TOLERANCE = 2.0 ** -21
 """Vertices in one grid cell of this side times the bounding-box diagonal (4.8e-7: 0.5 um on a 1 m object)
@@ -458,9 +459,7 @@ def classify_pieces(v, f, piece, area, face_volume, edges: EdgeTable, origin, di
     bh = edges.border_half
     nm = np.flatnonzero(edges.nonmanifold)
     if len(nm):
-        halves = edges.order[np.repeat(edges.start[nm], edges.count[nm])
-                             + np.arange(int(edges.count[nm].sum()))
-                             - np.repeat(np.cumsum(edges.count[nm]) - edges.count[nm], edges.count[nm])]
+        halves = edges.order[run_indices(edges.start[nm], edges.count[nm])]
         key = edges.edge_of[halves] * k + piece[halves // 3]
         _, first, times = np.unique(key, return_index=True, return_counts=True)
         bh = np.concatenate([bh, halves[first[times == 1]]])

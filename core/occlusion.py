@@ -48,6 +48,7 @@ import numpy as np
 
 from . import compiled
 from .geometry import point_segment_distance, rounded_down_f32, row_cross, row_norms
+from .sparse import run_indices
 
 
 @dataclass(frozen=True)
@@ -223,7 +224,7 @@ def _elementary_pieces(edge, tolerance):
     # Each edge covers the pieces first .. last - 1 (piece i runs from breakpoint i to i + 1 of its line).
     count = last - first
     owner = np.repeat(np.arange(n), count)
-    piece = np.repeat(first, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    piece = run_indices(first, count)
     order = np.argsort(piece, kind="stable")
     owner, piece = owner[order], piece[order]
     starts = np.flatnonzero(np.r_[True, piece[1:] != piece[:-1]]) if len(piece) else np.zeros(0, dtype=np.int64)
@@ -667,7 +668,7 @@ class BlockProofs:
         lo, hi = self.sub.child_start[bq], self.sub.child_start[bq + 1]
         count = hi - lo
         cp = np.repeat(bp, count)
-        cq = np.repeat(lo, count) + np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        cq = run_indices(lo, count)
         hidden, _ = self._probe(cp, self.sub.centre[cq], self.sub.radius[cq])
         self.sub_state[cp, cq] = np.where(hidden, 1, 2)
         self.sub_probes += len(cq)

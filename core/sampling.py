@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import PlanCancelled, PlanInputError
 from .mesh import TargetMesh
+from .sparse import run_indices
 
 METHOD = "farthest-point"
 
@@ -242,8 +243,7 @@ class _Grid:
         pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
         pos = pos[self.keys[pos] == keys]
         start, count = self.start[pos], self.count[pos]
-        offsets = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-        return self.order[np.repeat(start, count) + offsets]
+        return self.order[run_indices(start, count)]
 
 
 class NeighbourCells(_Grid):

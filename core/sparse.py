@@ -1,4 +1,4 @@
-"""A sparse boolean matrix stored by column, and the run gather the covering code shares.
+"""A sparse boolean matrix stored by column, and the runs of indices the covering and measurability code share.
 
 Rows are samples (or set-covering rows), columns candidates (or sets). The
 measurability matrix, OR-Library instances and sub-instances are all this type.
@@ -91,13 +91,18 @@ class SparseBoolMatrix:
         return cls.from_pairs(rows, cols, dense.shape[0], dense.shape[1])
 
 
+def run_indices(start, count) -> np.ndarray:
+    """(count.sum(),) int64 the runs start[k], ..., start[k] + count[k] - 1 for each k (n,), concatenated."""
+    # One repeat: entry e of run k sits at start[k] + (e - first entry of run k in the output).
+    shift = np.repeat(np.asarray(start, dtype=np.int64) - (np.cumsum(count) - count), count)
+    return np.arange(len(shift)) + shift
+
+
 def gather_runs(ptr, values, which):
     """The runs values[ptr[k]:ptr[k + 1]] for each k of `which` (n,), concatenated, and their lengths (n,)."""
     starts = ptr[which]
     lengths = ptr[which + 1] - starts
-    # One repeat: entry e of run k sits at starts[k] + (e - first entry of run k in the output).
-    shift = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
-    return values[np.arange(len(shift)) + shift], lengths
+    return values[run_indices(starts, lengths)], lengths
 
 
 def stable_order(keys, bound: int) -> np.ndarray:

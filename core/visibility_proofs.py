@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import point_triangle_distance
+from .sparse import run_indices
 from .triangle_tree import TriangleTree
 
 AZIMUTH_BINS = 32
@@ -181,8 +182,7 @@ class LocalClearance:
             count = np.where(holds, AZIMUTH_BINS, np.minimum(last - first + 1, AZIMUTH_BINS))
             first = np.where(holds, 0, first)
             rows = np.repeat(q, count)
-            offsets = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-            bins = (np.repeat(first, count) + offsets) % AZIMUTH_BINS
+            bins = run_indices(first, count) % AZIMUTH_BINS
             np.minimum.at(reach, (rows, bins), np.repeat(dist, count))
         return cls(frame, reach, float(limit))
 

@@ -12,6 +12,7 @@ from core.measurability import compute
 from core.raycast import NumpyRayCaster, make_caster, segments_free
 from core.sampling import sample_surface
 from core.sensors import preset
+from core.sparse import run_indices
 from helpers import box, merge
 from optional_packages import CORE_BACKENDS, KERNELS
 from reference import moller_trumbore_first_hit, reference_matrix
@@ -277,8 +278,8 @@ def probed_blocks(mesh, n_samples=2000, n_cands=40, kernels=False):
     with_disc = proofs.disc_face[pos, q] >= 0
     pos, q = pos[with_disc], q[with_disc]
     size = patches.size[q]
-    at = np.repeat(patches.start[q], size) + np.arange(int(size.sum())) - np.repeat(np.cumsum(size) - size, size)
-    return proofs, samples, (np.repeat(pos, size), np.repeat(q, size), patches.order[at])
+    rows = patches.order[run_indices(patches.start[q], size)]
+    return proofs, samples, (np.repeat(pos, size), np.repeat(q, size), rows)
 
 
 def test_every_pair_behind_a_probes_disc_is_blocked():
